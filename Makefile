@@ -1,0 +1,30 @@
+# Two commands on a fresh machine: `make run` (whole pipeline on the built-in synthetic dataset)
+# and `make test`. Torch is pinned to the CPU wheel first; an unpinned torch pulls a CUDA build.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+TORCH ?= torch==2.13.0
+export DVC_NO_ANALYTICS := 1
+
+.PHONY: install run test bench clean
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH)"
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $@
+
+install: $(VENV)/.installed
+
+run: install
+	PATH="$(abspath $(VENV))/bin:$$PATH" dvc repro
+
+# pytest exits 5 when it collects nothing: that is a failure here, loudly.
+test: install
+	$(PY) -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then echo "error: no tests collected" >&2; exit 1; fi; exit $$rc
+
+bench: install
+	$(PY) -m benchmarks.run_all
+
+clean:
+	rm -rf $(VENV)

@@ -1,0 +1,40 @@
+"""Atomic output: write to a temporary name beside the target, rename when complete.
+
+A crash or Ctrl-C leaves either the previous file or nothing, never a half-written output.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+
+@contextlib.contextmanager
+def atomic_path(final: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path (file or folder) next to `final`; rename it to `final` on success.
+
+    The temporary name keeps the suffix (``name.partial-<pid>.h5``) so that libraries that pick a
+    format by extension still work. An existing `final` is replaced; on error the temporary is removed.
+    """
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f"{final.stem}.partial-{os.getpid()}{final.suffix}")
+    _remove(tmp)
+    try:
+        yield tmp
+        if final.is_dir() and not final.is_symlink():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        _remove(tmp)
+        raise
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
