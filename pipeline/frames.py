@@ -40,14 +40,15 @@ def write_frame_store(
     height: int,
     color: bool,
     frames: Sequence[int] | None = None,
-    native_transform: ImageTransform | None = None,
+    transform: ImageTransform | None = None,
+    transform_at: str = "native",
     attrs: dict | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> Path:
     """Read, validate and resize `sequence` (or only `frames` of it) into an HDF5 frame store.
 
-    native_transform is applied at native resolution before resizing (e.g. the blur of a
-    variant). All source images must share one size; a different size, a corrupt file or a pose
+    transform (e.g. the blur of a variant) is applied at native resolution before resizing
+    (transform_at="native") or to the resized image ("resized"). All source images must share one size; a different size, a corrupt file or a pose
     count mismatch raises InputError naming the file. Written atomically.
     """
     import h5py
@@ -57,6 +58,8 @@ def write_frame_store(
         raise InputError(f"{sequence.source}: no frames selected")
     if sequence.poses is not None and len(sequence.poses) != len(sequence):
         raise InputError(f"{sequence.source}: {len(sequence.poses)} poses for {len(sequence)} images")
+    if transform_at not in ("native", "resized"):
+        raise ValueError(f"transform_at must be 'native' or 'resized', got {transform_at!r}")
     channels = 3 if color else 1
     native_size = None
     with atomic_path(out) as tmp:
@@ -73,9 +76,12 @@ def write_frame_store(
                         f"{path}: image size {image.shape[1]}x{image.shape[0]} differs from the sequence's "
                         f"{native_size[1]}x{native_size[0]}"
                     )
-                if native_transform is not None:
-                    image = native_transform(image).reshape(image.shape)
-                images[row] = resize(image, width, height)
+                if transform is not None and transform_at == "native":
+                    image = transform(image).reshape(image.shape)
+                image = resize(image, width, height)
+                if transform is not None and transform_at == "resized":
+                    image = transform(image).reshape(image.shape)
+                images[row] = image
                 if progress:
                     progress(1)
             poses = np.full((len(frames), 3, 4), np.nan) if sequence.poses is None else sequence.poses[frames, :3, :]

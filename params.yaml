@@ -1,0 +1,110 @@
+# Every knob of the pipeline, grouped by stage. A value written as {quick: A, paper: B} depends on
+# the profile; everything else holds for all profiles.
+#   quick  (default): the whole paper on the built-in synthetic world, on a 2-core CPU in minutes.
+#   paper           : the paper's settings (full sequences, full epochs) for a GPU machine.
+# Switch with e.g. `dvc exp run -S dataset=kitti -S train_dataset=kitti -S profile=paper`.
+dataset: synthetic        # the dataset flow, prediction and evaluation run on (a key of `datasets`)
+train_dataset: synthetic  # the dataset the networks train on (kitti-mini: synthetic, a sim-to-real transfer)
+profile: quick            # quick | paper
+
+datasets:
+  synthetic:
+    source: synthetic     # rendered by `lsvo synth`
+    sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08", "09", "10"]
+    train: ["00", "01", "02", "03", "04", "05", "06", "07"]
+    test: ["08", "09", "10"]
+    size: [300, 94]       # network input width, height
+    color: true
+    camera: image_2
+  kitti:
+    source: download      # or a folder holding a local KITTI odometry copy
+    sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08", "09", "10"]
+    train: ["00", "01", "02", "03", "04", "05", "06", "07"]
+    test: ["08", "09", "10"]
+    size: [300, 94]
+    color: true
+    camera: image_2
+  kitti-mini:             # 300 real KITTI frames shipped in ../shared/reference
+    source: ../shared/reference/kitti_mini
+    sequences: ["00"]
+    train: []
+    test: ["00"]
+    size: [300, 94]
+    color: true           # grey camera: replicated to 3 channels so synthetic-trained models apply
+    camera: image_0
+  malaga:
+    source: download      # or a folder holding the Malaga 2013 urban extracts
+    poses: data/raw/malaga-poses   # KITTI-format trajectories NN.txt per extract (user supplied)
+    sequences: ["01", "02", "03", "04", "06", "07", "08", "09", "10", "11"]
+    train: ["01", "04", "06", "07", "08", "10", "11"]
+    test: ["02", "03", "09"]
+    size: [224, 170]
+    color: true
+    camera: left
+    layout: malaga
+
+synth:
+  frames: {quick: 240, paper: 400}
+  width: 620
+  height: 188
+  seed: 0
+  workers: 2
+
+variants:
+  train: [d1, d3]         # variants made for the training sequences
+  test: [d1, d2]          # variants made for the test sequences (d2blur comes from `blur`)
+
+blur:
+  radius: 10              # kernel (2r+1)^2, sigma 3.5 px (OpenCV's rule), as in the paper
+  at: native              # native (before resizing, the paper) | resized
+
+flow:
+  chunk: 64               # pairs per Zarr chunk
+  dtype: float16          # float16 | int16 (fixed point, 0.01 px)
+  scheduler: null         # null = local threads; "processes"; or a Dask scheduler address tcp://host:port
+  bf:
+    preset: pipeline      # pipeline | opencv (the reference values of OpenCV's CUDA BroxOpticalFlow)
+    batch_size: 32
+  dis:
+    preset: medium
+  flownet:
+    checkpoint: data/models/flownet/flownet.pt
+    batch_size: 8
+
+flownet:
+  variant: S              # S | C
+  steps: {quick: 1500, paper: 300000}
+  batch_size: {quick: 8, paper: 8}
+  lr: {quick: 0.0003, paper: 0.0001}
+  size: {quick: [128, 384], paper: [384, 512]}
+  seed: 0
+
+train:
+  runs:                   # which flow stores train each architecture
+    flows: [bf, flownet]
+  encoding: raw           # raw (u, v) | color (the colour wheel, 3 channels)
+  flow_scale: 0.1         # input = flow * scale (the published code used 1/255)
+  rotation: euler         # euler | quaternion
+  seed: 0
+  val_fraction: 0.1
+  lsvo:
+    epochs: {quick: 6, paper: 100}
+    batch_size: 32
+    lr: 0.001
+    beta: 20
+    flow_weight: 1.0      # lambda: total = pose + lambda * flow
+    flow_loss: signed     # signed | clipped (the published code)
+    pose_loss: paper      # paper | published
+  stvo:
+    epochs: {quick: 6, paper: 100}
+    batch_size: 32
+    lr: 0.001
+    beta: 20
+    pose_loss: paper
+
+baseline:
+  camera_height: 1.65
+  scale: ground           # ground | gt (diagnosis)
+
+evaluate:
+  mode: float64           # float64 | devkit

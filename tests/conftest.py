@@ -1,0 +1,54 @@
+"""Shared fixtures: a tiny KITTI-layout dataset built on the fly, and the shared real data."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("CI", "1")  # no progress bars in tests
+
+REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"
+
+
+@pytest.fixture(scope="session")
+def reference() -> Path:
+    if not REFERENCE.is_dir():
+        pytest.skip("../shared/reference is not present")
+    return REFERENCE
+
+
+def make_kitti(root: Path, name: str = "00", frames: int = 6, width: int = 64, height: int = 24,
+               camera: str = "image_2", seed: int = 0) -> Path:
+    """Write a tiny KITTI-layout sequence: textured frames shifting right, straight forward poses."""
+    import cv2
+
+    from pipeline.datasets.kitti import write_calib, write_poses, write_times
+
+    rng = np.random.default_rng(seed)
+    texture = cv2.GaussianBlur(rng.integers(0, 255, (height, width + frames * 2, 3)).astype(np.uint8), (3, 3), 0)
+    folder = root / "sequences" / name
+    (folder / camera).mkdir(parents=True, exist_ok=True)
+    for k in range(frames):
+        image = texture[:, 2 * k: 2 * k + width]
+        if camera in ("image_0", "image_1"):
+            image = image[..., 0]
+        cv2.imwrite(str(folder / camera / f"{k:06d}.png"), image)
+    write_times(folder / "times.txt", np.arange(frames) * 0.1)
+    camera_matrix = np.array([[0.58 * width, 0, width / 2, 0], [0, 0.58 * width, height / 2, 0], [0, 0, 1, 0]])
+    write_calib(folder / "calib.txt", {f"P{i}": camera_matrix for i in range(4)})
+    poses = np.tile(np.eye(4), (frames, 1, 1))
+    poses[:, 2, 3] = np.arange(frames) * 1.0
+    (root / "poses").mkdir(parents=True, exist_ok=True)
+    write_poses(root / "poses" / f"{name}.txt", poses)
+    return root
+
+
+@pytest.fixture
+def tiny_kitti(tmp_path: Path) -> Path:
+    root = tmp_path / "kitti"
+    for name in ("00", "01"):
+        make_kitti(root, name, seed=int(name))
+    return root
