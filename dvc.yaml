@@ -200,6 +200,7 @@ stages:
     cmd: lsvo evaluate run
     deps:
       - data/frames/${dataset}
+      - data/variants/${dataset}/index.json
       - data/predictions/${dataset}/references
       - data/predictions/${dataset}/bf-stvo-d1
       - data/predictions/${dataset}/bf-lsvo-d1
@@ -212,15 +213,28 @@ stages:
     params:
       - evaluate
       - datasets.${dataset}.test
+      - train.runs
     outs:
       - data/evaluation/${dataset}
 
   report:
     cmd: lsvo report
     deps:
+      - data/frames/${dataset}
+      - data/variants/${dataset}/index.json
       - data/evaluation/${dataset}
+      - data/predictions/${dataset}/references
+      - data/predictions/${dataset}/bf-stvo-d1
+      - data/predictions/${dataset}/bf-lsvo-d1
+      - data/predictions/${dataset}/flownet-stvo-d1
+      - data/predictions/${dataset}/flownet-lsvo-d1
+      - data/predictions/${dataset}/bf-stvo-d1d3
+      - data/predictions/${dataset}/bf-lsvo-d1d3
+      - data/predictions/${dataset}/flownet-stvo-d1d3
+      - data/predictions/${dataset}/flownet-lsvo-d1d3
     params:
-      - dataset
+      - datasets.${dataset}.test
+      - train.runs
     outs:
       - data/report/${dataset}/report.html
       - data/report/${dataset}/report.md
@@ -228,11 +242,11 @@ stages:
       - data/report/${dataset}/metrics.json:
           cache: false
     plots:
-      - data/report/${dataset}/error_vs_length.csv:
+      - data/report/${dataset}/errors_by_length.csv:
           cache: false
           x: length_m
           y: t_err_pct
-      - data/report/${dataset}/error_vs_speed.csv:
+      - data/report/${dataset}/errors_by_speed.csv:
           cache: false
           x: speed_kmh
           y: t_err_pct

@@ -1,0 +1,71 @@
+"""Stage `baseline`: geometric monocular VO and the trivial references on every test variant.
+
+Writes data/predictions/<dataset>/references/{geometric,zero,constant}/NN_<variant>.txt and
+status.json (per geometric run: failed, reason, stats). A failed geometric run writes no trajectory:
+the report shows "fail", as the paper's tables do.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import partial
+
+import numpy as np
+
+from pipeline.config import DATA, Params
+from pipeline.datasets.kitti import write_poses
+from pipeline.evaluation.baselines import run_variant
+from pipeline.evaluation.trivial import constant_velocity, zero_motion
+from pipeline.frames import FrameStore
+from pipeline.geometry import pair_targets
+from pipeline.io import atomic_path
+from pipeline.variants import gaussian_blur, read_index, select, subsample
+from stages.common import log, progress_bar
+from stages.prepare import open_sequences
+
+TEST_VARIANTS = ("d1", "d2", "d2blur")
+
+
+def mean_training_target(params: Params, step: int) -> np.ndarray:
+    """Mean pose target of all step-k pairs of the training sequences (the constant-velocity model)."""
+    spec = params.train_dataset
+    targets = []
+    for sequence in spec.train:
+        with FrameStore(spec.frame_store(sequence)) as store:
+            rows = np.asarray(subsample(len(store), step))
+            targets.append(pair_targets(store.poses, np.stack([rows[:-1], rows[1:]], axis=1)))
+    if not targets:
+        raise ValueError(f"dataset {spec.name} has no training sequences for the constant-velocity reference")
+    return np.concatenate(targets).mean(axis=0)
+
+
+def run(params: Params) -> None:
+    spec = params.dataset()
+    blur, options = params.section("blur"), params.section("baseline")
+    index = select(read_index(spec.variants / "index.json"), ["d1", "d2"], spec.test)
+    sequences = {s.name: s for s in open_sequences(params) if s.name in spec.test}
+    means = {step: mean_training_target(params, step) for step in (1, 2)}
+    status: dict = {}
+    with atomic_path(DATA / "predictions" / spec.name / "references") as out, \
+            progress_bar(len(sequences) * len(TEST_VARIANTS), "geometric VO") as advance:
+        for name, sequence in sequences.items():
+            with FrameStore(spec.frame_store(name)) as store:
+                native_scale = store.attrs["native_width"] / store.attrs["width"]
+                for variant in TEST_VARIANTS:
+                    entry = index[f"{name}_{variant.removesuffix('blur')}"]
+                    frames = store.frames[entry["frames"]]
+                    first = store.poses[entry["frames"][0]]
+                    group = f"{name}_{variant}"
+                    write_poses(out / "zero" / f"{group}.txt", zero_motion(len(frames), first))
+                    write_poses(out / "constant" / f"{group}.txt",
+                                constant_velocity(len(frames), means[entry["step"]], first))
+                    radius = blur["radius"] * (native_scale if blur["at"] == "resized" else 1)
+                    transform = partial(gaussian_blur, radius=round(radius)) if variant == "d2blur" else None
+                    result = run_variant(sequence, frames, transform, scale=options["scale"],
+                                         camera_height=float(options["camera_height"]))
+                    status[group] = {"failed": result.failed, "reason": result.reason, "stats": result.stats}
+                    if not result.failed:
+                        write_poses(out / "geometric" / f"{group}.txt", result.poses)
+                    log.info("geometric VO %s: %s", group, f"fail ({result.reason})" if result.failed else "ok")
+                    advance()
+        (out / "status.json").write_text(json.dumps(status, indent=1, default=lambda o: np.asarray(o).tolist()) + "\n")
