@@ -347,16 +347,20 @@ def evaluate_odometry(
 
     pairs = kitti_metric.load_pairs(gt, est)
     result = kitti_metric.evaluate_sequences(pairs, mode=mode, fps=fps)
-    typer.echo(kitti_metric.render_table(result))
+    typer.echo(kitti_metric.format_table(result))
     if json_out:
+        kitti_metric.write_evaluation(json_out, result)
+    if plots:
+        from pipeline.evaluation.plots import error_figure, png_bytes, trajectory_figure
         from pipeline.io import atomic_path
 
-        with atomic_path(json_out) as tmp:
-            tmp.write_text(json.dumps(result, indent=1) + "\n")
-    if plots:
-        from pipeline.evaluation.plots import write_evaluation_plots
-
-        write_evaluation_plots(plots, pairs, result, fps=fps)
+        figures = {f"error_vs_{axis}.png": error_figure({est.stem: result}, axis) for axis in ("length", "speed")}
+        figures |= {f"trajectory_{name}.png": trajectory_figure(g, {est.stem: e}, title=name)
+                    for name, (g, e) in pairs.items()}
+        for name, figure in figures.items():
+            with atomic_path(plots / name) as tmp:
+                tmp.write_bytes(png_bytes(figure))
+        typer.echo(f"plots: {plots}")
 
 
 def main() -> None:  # pragma: no cover - console entry

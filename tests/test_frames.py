@@ -124,7 +124,7 @@ def test_truncated_pose_file(tiny_kitti):
 def test_truncated_png(tiny_kitti, tmp_path):
     png = tiny_kitti / "sequences/00/image_2/000002.png"
     png.write_bytes(png.read_bytes()[:-30])
-    with pytest.raises(InputError, match=r"000002.png: truncated or corrupt PNG"):
+    with pytest.raises(InputError, match=r"000002.png: truncated or corrupt image"):
         write_frame_store(tmp_path / "00.h5", open_sequence(tiny_kitti, "00"), 32, 12, True)
     assert not list(tmp_path.glob("00*.h5")), "nothing half-written"
 

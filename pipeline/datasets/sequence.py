@@ -13,6 +13,19 @@ import numpy as np
 
 from pipeline.errors import InputError
 
+# What a complete file of each format ends with (PNG: the IEND chunk, JPEG: the EOI marker).
+IMAGE_END = {".png": b"IEND\xaeB`\x82", ".jpg": b"\xff\xd9", ".jpeg": b"\xff\xd9"}
+
+
+def check_image_end(path: Path, tail: bytes) -> None:
+    """InputError unless `tail` (the file's last bytes) holds the end marker of the file's format.
+
+    OpenCV decodes a truncated PNG or JPEG partially with only a warning: this catches it.
+    """
+    end = IMAGE_END.get(Path(path).suffix.lower())
+    if not tail or (end is not None and end not in tail):
+        raise InputError(f"{path}: truncated or corrupt image (no end marker)")
+
 
 @dataclass(frozen=True)
 class RawSequence:
@@ -40,8 +53,7 @@ class RawSequence:
 def read_image(path: Path, color: bool) -> np.ndarray:
     """Read one image as uint8 (H, W, 3) RGB when `color`, else (H, W, 1) grey.
 
-    Raises InputError for missing, unreadable or truncated files (OpenCV would warn and return
-    None or a partial image: the PNG is checked to end with its IEND chunk).
+    Raises InputError for missing, unreadable or truncated files (`check_image_end`).
     """
     import cv2
 
@@ -50,8 +62,7 @@ def read_image(path: Path, color: bool) -> np.ndarray:
         data = path.read_bytes()
     except OSError as exc:
         raise InputError(f"{path}: cannot read image ({exc.strerror})") from None
-    if path.suffix.lower() == ".png" and not data.rstrip(b"\x00").endswith(b"IEND\xaeB`\x82"):
-        raise InputError(f"{path}: truncated or corrupt PNG (no IEND chunk)")
+    check_image_end(path, data[-64:])
     flag = cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE
     image = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
     if image is None:

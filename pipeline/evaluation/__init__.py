@@ -1,0 +1,1 @@
+"""Evaluation: the KITTI odometry metric, trivial reference trajectories, plots and the report."""

@@ -1,0 +1,104 @@
+"""Figures of the evaluation: KITTI errors vs segment length and vs speed, top-view trajectories.
+
+Figures are built with matplotlib's object API (``Figure``, Agg canvas): no pyplot global state,
+no display needed, nothing to close. ``png_bytes`` renders one to PNG.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping, Sequence
+from typing import Literal
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from pipeline.geometry import to_homogeneous
+
+# Fixed colours so a method looks the same in every figure; ground truth is always black.
+METHOD_COLOURS = {
+    "geometric": "#7f7f7f",
+    "ST-VO (Flow)": "#1f77b4",
+    "ST-VO (BF)": "#17becf",
+    "LS-VO (Flow)": "#d62728",
+    "LS-VO (BF)": "#ff7f0e",
+    "zero motion": "#8c564b",
+    "constant velocity": "#9467bd",
+}
+REFERENCES = ("zero motion", "constant velocity")
+_FALLBACK = ("#2ca02c", "#e377c2", "#bcbd22", "#393b79", "#637939")
+
+
+def method_colour(method: str, index: int = 0) -> str:
+    """Colour of a method: fixed for the known ones, else from a fallback cycle by index."""
+    return METHOD_COLOURS.get(method, _FALLBACK[index % len(_FALLBACK)])
+
+
+def _figure(width: float, height: float, columns: int = 1) -> tuple[Figure, np.ndarray]:
+    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, np.atleast_1d(fig.subplots(1, columns))
+
+
+def error_figure(
+    evaluations: Mapping[str, dict],
+    axis: Literal["length", "speed"],
+    title: str = "",
+    references: Sequence[str] = REFERENCES,
+) -> Figure:
+    """Translation (%) and rotation (deg/m) error vs segment length (m) or speed (km/h).
+
+    evaluations: {method: evaluation dict (kitti_metric.evaluate_sequences)}; one curve per method
+    from its pooled ``per_length`` or ``per_speed`` rows (methods without rows are left out).
+    Methods named in `references` are dashed and do not set the y range (zero motion sits near
+    100 % and would flatten every other curve; it runs off the top), unless nothing else is plotted.
+    """
+    rows_key, x_key, x_label = {
+        "length": ("per_length", "length_m", "path length [m]"),
+        "speed": ("per_speed", "speed_kmh", "speed [km/h]"),
+    }[axis]
+    fig, (ax_t, ax_r) = _figure(11, 3.6, columns=2)
+    curves = {method: e[rows_key] for method, e in evaluations.items() if e.get(rows_key)}
+    scaled = [m for m in curves if m not in references] or list(curves)
+    panels = ((ax_t, "t_err_pct", "translation error [%]"), (ax_r, "r_err_deg_per_m", "rotation error [deg/m]"))
+    for ax, key, y_label in panels:
+        for index, (method, rows) in enumerate(curves.items()):
+            ax.plot([row[x_key] for row in rows], [row[key] for row in rows], color=method_colour(method, index),
+                    marker="o", markersize=4, linestyle="--" if method in references else "-", label=method)
+        top = max((row[key] for m in scaled for row in curves[m]), default=0.0)
+        ax.set_ylim(0, 1.15 * top if top > 0 else 1.0)
+        ax.set_xlabel(x_label)
+        ax.set_ylabel(y_label)
+        ax.grid(alpha=0.3)
+    if ax_t.lines:
+        fig.legend(*ax_t.get_legend_handles_labels(), loc="outside right upper", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def trajectory_figure(gt: np.ndarray, estimates: Mapping[str, np.ndarray], title: str = "") -> Figure:
+    """Top view (x right, z forward) of ground truth (N, 3|4, 4) and each method's (N, 3|4, 4) poses."""
+    fig, (ax,) = _figure(6, 6)
+    p_gt = to_homogeneous(gt)[:, :3, 3]
+    ax.plot(p_gt[:, 0], p_gt[:, 2], color="black", linewidth=2, label="ground truth")
+    for index, (method, poses) in enumerate(estimates.items()):
+        p = to_homogeneous(poses)[:, :3, 3]
+        ax.plot(p[:, 0], p[:, 2], color=method_colour(method, index), linewidth=1.2, label=method)
+    ax.plot(p_gt[0, 0], p_gt[0, 2], "ks", markersize=7, fillstyle="none", label="start")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("z [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+def png_bytes(fig: Figure, dpi: int = 100) -> bytes:
+    """Render a figure to PNG bytes (no Software metadata, so equal figures give equal bytes)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, metadata={"Software": None})
+    return buffer.getvalue()

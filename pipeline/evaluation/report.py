@@ -1,0 +1,292 @@
+"""The results report: the paper's Table II/III, figures, and machine-readable metrics.
+
+Input: a list of ``RunResult`` (one method on one test variant). Output in ``out_dir``:
+
+* ``report.html``: self-contained (inline CSS, figures as base64 PNG, no scripts, fonts or links);
+* ``report.md``: the same tables in Markdown;
+* ``metrics.json``: ``{variant: {method: {"t_err_pct", "r_err_deg_per_m", "segments"}}}`` for
+  ``dvc metrics show`` (failed and missing runs are absent);
+* ``errors_by_length.csv``, ``errors_by_speed.csv``: long format for ``dvc plots`` (one row per
+  variant, method and length / speed bin).
+
+Table cells are ``t / r`` (translation %, rotation deg/m, pooled over the variant's sequences);
+the best t and the best r of each row are bold (ties all bold, compared as printed); "fail" where
+tracking failed; "–" where the run is missing; "n/a" where no sequence reached 100 m.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from pipeline.evaluation.plots import error_figure, png_bytes, trajectory_figure
+from pipeline.io import atomic_path
+
+METHODS: tuple[str, ...] = (
+    "geometric", "ST-VO (Flow)", "ST-VO (BF)", "LS-VO (Flow)", "LS-VO (BF)", "zero motion", "constant velocity",
+)
+VARIANTS: tuple[str, ...] = ("d1", "d2", "d2 + blur")
+# Variant names used in data/ (pipeline.variants) -> the report's row labels.
+VARIANT_LABELS = {"d1": "d1", "d2": "d2", "d3": "d3", "d2blur": "d2 + blur"}
+FAIL = "fail"
+MISSING = "–"
+T_DIGITS, R_DIGITS = 2, 4
+LENGTH_FIELDS = ("variant", "method", "length_m", "segments", "t_err_pct", "r_err_deg_per_m")
+SPEED_FIELDS = ("variant", "method", "speed_kmh", "segments", "t_err_pct", "r_err_deg_per_m")
+SECONDARY = (
+    ("rpe_t_rmse_m", "RPE t [m]", 3), ("rpe_r_rmse_deg", "RPE r [deg]", 3),
+    ("ate_unaligned_rmse_m", "ATE, no alignment [m]", 2), ("ate_se3_rmse_m", "ATE, SE(3) aligned [m]", 2),
+    ("ate_sim3_rmse_m", "ATE, Sim(3) aligned [m]", 2),
+)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One method on one test variant.
+
+    method: a column (METHODS, others are appended); variant: a row ("d1", "d2", "d2 + blur" or the
+    data names "d2blur"...); evaluation: kitti_metric.evaluate_sequences' dict, or FAIL when
+    tracking failed; trajectories: {sequence: (gt (N, 4, 4), est (N, 4, 4))} for the figures.
+    """
+
+    method: str
+    variant: str
+    evaluation: Mapping | Literal["fail"]
+    trajectories: Mapping[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> bool:
+        return isinstance(self.evaluation, str)
+
+
+Cell = Mapping | Literal["fail"] | None  # evaluation (or one sequence of it), FAIL, or missing
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """Runs by (variant label, method), with the row and column order of the table."""
+
+    variants: tuple[str, ...]
+    methods: tuple[str, ...]
+    runs: dict[tuple[str, str], RunResult]
+
+    def cell(self, variant: str, method: str, sequence: str | None = None) -> Cell:
+        run = self.runs.get((variant, method))
+        if run is None or run.failed or sequence is None:
+            return None if run is None else run.evaluation
+        return run.evaluation["sequences"].get(sequence)
+
+    def sequences(self, variant: str) -> list[str]:
+        runs = [run for (v, _), run in self.runs.items() if v == variant and not run.failed]
+        return sorted({name for run in runs for name in run.evaluation["sequences"]})
+
+
+def variant_label(variant: str) -> str:
+    """Row label of a variant name ("d2blur" -> "d2 + blur"); labels map to themselves."""
+    return VARIANT_LABELS.get(variant, variant)
+
+
+def _ordered(preferred: Sequence[str], seen: Sequence[str]) -> tuple[str, ...]:
+    extra = [name for name in dict.fromkeys(seen) if name not in preferred]
+    return (*preferred, *extra)
+
+
+def _grid(results: Sequence[RunResult]) -> _Grid:
+    runs: dict[tuple[str, str], RunResult] = {}
+    for run in results:
+        key = (variant_label(run.variant), run.method)
+        if key in runs:
+            raise ValueError(f"two results for {run.method!r} on {key[0]!r}")
+        if run.evaluation != FAIL and not (isinstance(run.evaluation, Mapping) and "t_err_pct" in run.evaluation):
+            raise ValueError(f"{run.method!r} on {key[0]!r}: evaluation must be an evaluation dict or {FAIL!r}")
+        runs[key] = run
+    variants = _ordered(VARIANTS, [v for v, _ in runs])
+    methods = _ordered(METHODS, [m for _, m in runs])
+    return _Grid(variants, methods, runs)
+
+
+def _number(value: float, digits: int) -> str:
+    return f"{value:.{digits}f}"
+
+
+def _best(cells: Sequence[Cell], key: str, digits: int) -> str | None:
+    """The smallest `key` among cells with a result, as printed (so ties are all bold)."""
+    printed = [_number(c[key], digits) for c in cells if isinstance(c, Mapping) and c.get(key) is not None]
+    return min(printed, key=float) if printed else None
+
+
+Piece = tuple[str, bool]  # (text, bold)
+Table = tuple[str, list[str], list[list[tuple[Piece, ...]]]]  # caption, header, rows of cells
+
+
+def _plain(text: str) -> tuple[Piece, ...]:
+    return ((text, False),)
+
+
+def _row_cells(cells: Sequence[Cell]) -> list[tuple[Piece, ...]]:
+    """Cells as (text, bold) pieces: "t / r" with the row's best t and best r bold."""
+    best_t, best_r = _best(cells, "t_err_pct", T_DIGITS), _best(cells, "r_err_deg_per_m", R_DIGITS)
+    out = []
+    for cell in cells:
+        if cell is None or cell == FAIL:
+            out.append(_plain(MISSING if cell is None else FAIL))
+        elif cell["t_err_pct"] is None:
+            out.append(_plain("n/a"))
+        else:
+            t, r = _number(cell["t_err_pct"], T_DIGITS), _number(cell["r_err_deg_per_m"], R_DIGITS)
+            out.append(((t, t == best_t), (" / ", False), (r, r == best_r)))
+    return out
+
+
+def _tables(grid: _Grid) -> list[Table]:
+    """The main table, then per variant the per-sequence table and the secondary numbers."""
+    tables = [("KITTI error, pooled over the test sequences: t [%] / r [deg/m]", ["", *grid.methods],
+               [[_plain(v), *_row_cells([grid.cell(v, m) for m in grid.methods])] for v in grid.variants])]
+    for variant in grid.variants:
+        rows = [[_plain(s), *_row_cells([grid.cell(variant, m, s) for m in grid.methods])]
+                for s in grid.sequences(variant)]
+        if rows:
+            tables.append((f"{variant}: per sequence, t [%] / r [deg/m]", ["sequence", *grid.methods], rows))
+    for variant in grid.variants:
+        done = {m: c for m in grid.methods if isinstance(c := grid.cell(variant, m), Mapping)}
+        rows = [[_plain(m), *(_plain(MISSING if c.get(k) is None else _number(c[k], d)) for k, _, d in SECONDARY)]
+                for m, c in done.items()]
+        if rows:
+            caption = f"{variant}: secondary numbers (not the KITTI metric), RMSE over all frames"
+            tables.append((caption, ["method", *(label for _, label, _ in SECONDARY)], rows))
+    return tables
+
+
+NOTE = ("KITTI odometry metric with the devkit's rules (segments of 100..800 m every 10 frames, no alignment, "
+        "no scale correction). Best t and r of each row in bold. fail = tracking failed; – = not run; "
+        "n/a = no sequence reached 100 m.")
+
+
+def _markdown(title: str, dataset: str, tables: list[Table]) -> str:
+    lines = [f"# {title}", "", f"Dataset: {dataset}. {NOTE}", ""]
+    for caption, header, rows in tables:
+        lines += [f"## {caption}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for row in rows:
+            lines.append("| " + " | ".join("".join(f"**{t}**" if b else t for t, b in cell) for cell in row) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+_CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; margin: 2em auto; max-width: 1200px;
+       color: #222; padding: 0 1em; }
+h1 { font-size: 1.6em; } h2 { font-size: 1.2em; margin-top: 2em; } h3 { font-size: 1em; }
+table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.9em; }
+caption { text-align: left; font-weight: 600; padding-bottom: 0.4em; }
+th, td { border: 1px solid #ccc; padding: 0.3em 0.7em; text-align: center; white-space: nowrap; }
+th { background: #f2f2f2; } td:first-child, th:first-child { text-align: left; font-weight: 600; }
+td.fail { color: #b00; } td.missing { color: #999; }
+figure { margin: 0.5em 0 1.5em; } figure img { max-width: 100%; border: 1px solid #eee; }
+.trajectories { display: flex; flex-wrap: wrap; gap: 1em; } .trajectories figure { width: 48%; }
+p.note { color: #555; font-size: 0.9em; }
+"""
+
+
+def _html_table(caption: str, header: list[str], rows: list[list[tuple[Piece, ...]]]) -> str:
+    def td(cell: tuple[Piece, ...]) -> str:
+        text = "".join(t for t, _ in cell)
+        cls = {FAIL: ' class="fail"', MISSING: ' class="missing"'}.get(text, "")
+        return f"<td{cls}>" + "".join(f"<b>{html.escape(t)}</b>" if b else html.escape(t) for t, b in cell) + "</td>"
+
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(td(c) for c in row) + "</tr>\n" for row in rows)
+    return f"<table><caption>{html.escape(caption)}</caption>\n<tr>{head}</tr>\n{body}</table>\n"
+
+
+def _img(fig: Figure, caption: str) -> str:
+    """A figure as an inline base64 PNG with its caption."""
+    data = base64.b64encode(png_bytes(fig)).decode("ascii")
+    text = html.escape(caption)
+    return f'<figure><img alt="{text}" src="data:image/png;base64,{data}"><figcaption>{text}</figcaption></figure>\n'
+
+
+def _figures(grid: _Grid) -> str:
+    parts = []
+    for variant in grid.variants:
+        evaluations = {m: grid.cell(variant, m) for m in grid.methods if isinstance(grid.cell(variant, m), Mapping)}
+        if evaluations:
+            parts.append(f"<h2>{html.escape(variant)}: error vs path length and speed</h2>\n")
+            for axis in ("length", "speed"):
+                caption = f"{variant}: KITTI error vs {axis} (dashed: trivial references, they may run off the top)"
+                parts.append(_img(error_figure(evaluations, axis), caption))
+        sequences = sorted({s for m in grid.methods if (run := grid.runs.get((variant, m))) for s in run.trajectories})
+        if sequences:
+            parts.append(f"<h2>{html.escape(variant)}: trajectories (top view)</h2>\n<div class=\"trajectories\">\n")
+            for sequence in sequences:
+                runs = [r for m in grid.methods if (r := grid.runs.get((variant, m))) and sequence in r.trajectories]
+                gt = runs[0].trajectories[sequence][0]
+                estimates = {r.method: r.trajectories[sequence][1] for r in runs}
+                title = f"{variant}, sequence {sequence}"
+                parts.append(_img(trajectory_figure(gt, estimates, title), title))
+            parts.append("</div>\n")
+    return "".join(parts)
+
+
+def _html(title: str, dataset: str, tables: list[Table], figures: str) -> str:
+    body = "".join(_html_table(*table) for table in tables)
+    return (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>\n'
+        f"<style>{_CSS}</style></head><body>\n<h1>{html.escape(title)}</h1>\n"
+        f'<p class="note">Dataset: {html.escape(dataset)}. {html.escape(NOTE)}</p>\n{body}{figures}</body></html>\n'
+    )
+
+
+def _metrics(grid: _Grid) -> dict:
+    out: dict = {}
+    for (variant, method), run in grid.runs.items():
+        if not run.failed:
+            entry = {k: run.evaluation[k] for k in ("t_err_pct", "r_err_deg_per_m", "segments")}
+            out.setdefault(variant, {})[method] = entry
+    return {v: {m: out[v][m] for m in grid.methods if m in out[v]} for v in grid.variants if v in out}
+
+
+def _curve_rows(grid: _Grid, rows_key: str, x_key: str) -> list[dict]:
+    return [
+        {"variant": variant, "method": method, x_key: row[x_key], "segments": row["segments"],
+         "t_err_pct": row["t_err_pct"], "r_err_deg_per_m": row["r_err_deg_per_m"]}
+        for variant in grid.variants
+        for method in grid.methods
+        if isinstance(evaluation := grid.cell(variant, method), Mapping)
+        for row in evaluation.get(rows_key, [])
+    ]
+
+
+def _write_csv(path: Path, fields: Sequence[str], rows: list[dict]) -> None:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _write_text(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, title: str) -> dict[str, Path]:
+    """Write report.html, report.md, metrics.json and the two CSVs into out_dir; return their paths."""
+    grid = _grid(results)
+    tables = _tables(grid)
+    out_dir = Path(out_dir)
+    paths = {name: out_dir / name for name in
+             ("report.html", "report.md", "metrics.json", "errors_by_length.csv", "errors_by_speed.csv")}
+    _write_text(paths["report.html"], _html(title, dataset, tables, _figures(grid)))
+    _write_text(paths["report.md"], _markdown(title, dataset, tables))
+    _write_text(paths["metrics.json"], json.dumps(_metrics(grid), indent=2, ensure_ascii=False) + "\n")
+    _write_csv(paths["errors_by_length.csv"], LENGTH_FIELDS, _curve_rows(grid, "per_length", "length_m"))
+    _write_csv(paths["errors_by_speed.csv"], SPEED_FIELDS, _curve_rows(grid, "per_speed", "speed_kmh"))
+    return paths

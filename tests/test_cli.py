@@ -1,0 +1,48 @@
+"""The `lsvo` command line: help for every stage, one-line errors and exit codes on bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+
+runner = CliRunner()
+STAGE_COMMANDS = [["data"], ["prepare"], ["variants"], ["blur"], ["flow", "compute"], ["flownet", "pretrain"],
+                  ["train"], ["predict"], ["baseline"], ["evaluate", "run"], ["report"]]
+
+
+@pytest.mark.parametrize("command", STAGE_COMMANDS, ids=" ".join)
+def test_every_stage_has_help(command):
+    result = runner.invoke(app, [*command, "--help"])
+    assert result.exit_code == 0, result.output
+    assert "Usage" in result.output and "data/" in result.output
+
+
+def test_help_is_fast_and_lazy():
+    code = "import sys, pipeline.cli; print(sorted(m for m in ('torch', 'zarr', 'dask', 'cv2') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_bad_input_is_one_line_error(tmp_path):
+    result = runner.invoke(app, ["prepare", "--params", str(tmp_path / "missing.yaml")])
+    assert result.exit_code == 1
+    assert result.output.strip().splitlines() == [f"error: {tmp_path / 'missing.yaml'}: params file not found (run from the project root)"]
+
+
+def test_flow_pair_rejects_corrupt_image(tmp_path):
+    bad = tmp_path / "a.png"
+    bad.write_bytes(b"not a png")
+    result = runner.invoke(app, ["flow", "pair", str(bad), str(bad), "--out", str(tmp_path / "f.flo")])
+    assert result.exit_code == 1 and "a.png: truncated or corrupt image" in result.output
+    assert not (tmp_path / "f.flo").exists()
+
+
+def test_train_rejects_bad_run_name():
+    result = runner.invoke(app, ["train", "--run", "bf-xvo-d1", "--params", str(Path(__file__).parents[1] / "params.yaml")])
+    assert result.exit_code == 1 and "bad run name 'bf-xvo-d1'" in result.output

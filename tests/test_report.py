@@ -1,0 +1,152 @@
+"""The report: table cells (bold, fail, missing), self-contained HTML, metrics.json and CSVs."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.evaluation import kitti_metric as km
+from pipeline.evaluation.report import FAIL, METHODS, RunResult, build_report
+
+
+def drive(n: int = 1100) -> np.ndarray:
+    """(n, 4, 4) planar drive, 1 m a frame, slowly turning."""
+    heading = 0.5 * np.sin(np.arange(n) / 120.0)
+    poses = np.repeat(np.eye(4)[None], n, axis=0)
+    c, s = np.cos(heading), np.sin(heading)
+    poses[:, 0, 0], poses[:, 0, 2], poses[:, 2, 0], poses[:, 2, 2] = c, s, -s, c
+    poses[1:, :3, 3] = np.cumsum(poses[:-1, :3, 2], axis=0)
+    return poses
+
+
+def estimate(poses: np.ndarray, factor: float, heading_noise: float = 0.0) -> np.ndarray:
+    """Positions scaled by factor, headings perturbed by N(0, heading_noise) rad per frame."""
+    out = poses.copy()
+    out[:, :3, 3] *= factor
+    noise = np.random.default_rng(0).normal(0.0, heading_noise, len(poses))
+    c, s = np.cos(noise), np.sin(noise)
+    rot = np.zeros((len(poses), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 2], rot[:, 1, 1], rot[:, 2, 0], rot[:, 2, 2] = c, s, 1.0, -s, c
+    out[:, :3, :3] = poses[:, :3, :3] @ rot
+    return out
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    gt = drive()
+    # (scale, heading noise): LS-VO (BF) has the best t on d1, geometric the best r.
+    errors = {"geometric": (1.08, 0.001), "LS-VO (Flow)": (1.04, 0.01), "LS-VO (BF)": (1.01, 0.004),
+              "ST-VO (BF)": (1.06, 0.02), "constant velocity": (1.3, 0.0)}
+    results = []
+    evaluations = {}
+    for method, (factor, noise) in errors.items():
+        est = estimate(gt, factor, noise)
+        evaluation = km.evaluate_sequences({"09": (gt, est), "10": (gt[:600], est[:600])})
+        evaluations[method] = evaluation
+        results.append(RunResult(method, "d1", evaluation, {"09": (gt, est)}))
+    results.append(RunResult("ST-VO (Flow)", "d1", FAIL))
+    results.append(RunResult("LS-VO (BF)", "d2blur", evaluations["geometric"]))
+    results.append(RunResult("geometric", "d2blur", FAIL))
+    out = tmp_path_factory.mktemp("report")
+    paths = build_report(results, out, dataset="kitti", title="LS-VO on KITTI")
+    return {"paths": paths, "out": out, "results": results, "evaluations": evaluations}
+
+
+def main_table_rows(markdown: str) -> dict[str, list[str]]:
+    """Rows of the first Markdown table: {row label: cells in METHODS order}."""
+    block = markdown.split("## ")[1]
+    rows = [line for line in block.splitlines() if line.startswith("| ")]
+    header = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert header[1:] == list(METHODS)
+    return {cells[0]: cells[1:] for cells in ([c.strip() for c in r.strip("|").split("|")] for r in rows[1:])}
+
+
+def test_table_bold_fail_and_missing(report):
+    rows = main_table_rows(report["paths"]["report.md"].read_text())
+    assert list(rows) == ["d1", "d2", "d2 + blur"]
+    d1 = dict(zip(METHODS, rows["d1"]))
+    evaluations = report["evaluations"]
+    assert min(evaluations, key=lambda m: evaluations[m]["t_err_pct"]) == "LS-VO (BF)"
+    assert min(evaluations, key=lambda m: evaluations[m]["r_err_deg_per_m"]) == "constant velocity"
+    best_t, best_r = evaluations["LS-VO (BF)"], evaluations["constant velocity"]
+    assert d1["LS-VO (BF)"] == f"**{best_t['t_err_pct']:.2f}** / {best_t['r_err_deg_per_m']:.4f}"
+    assert d1["constant velocity"] == f"{best_r['t_err_pct']:.2f} / **{best_r['r_err_deg_per_m']:.4f}**"
+    assert d1["ST-VO (Flow)"] == "fail" and d1["zero motion"] == "–"
+    assert sum(cell.count("**") for cell in rows["d1"]) == 4  # one bold t, one bold r
+    assert all(cell == "–" for cell in rows["d2"])
+    blur = dict(zip(METHODS, rows["d2 + blur"]))
+    only = report["evaluations"]["geometric"]  # the only result of the row is its best
+    assert blur["geometric"] == "fail"
+    assert blur["LS-VO (BF)"] == f"**{only['t_err_pct']:.2f}** / **{only['r_err_deg_per_m']:.4f}**"
+    html = report["paths"]["report.html"].read_text()
+    assert f"<b>{best_t['t_err_pct']:.2f}</b>" in html and '<td class="fail">fail</td>' in html
+
+
+def test_html_is_self_contained(report):
+    html = report["paths"]["report.html"].read_text()
+    images = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', html)
+    links = re.findall(r"(?:src|href)\s*=\s*[\"']?([^\"'\s>]*)", html, re.IGNORECASE)
+    assert [link[:20] for link in links] == ["data:image/png;base6"] * len(images)
+    text = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", html).lower()  # base64 may spell anything
+    assert "http" not in text and "<script" not in text and "@import" not in text and "url(" not in text
+    # d1: error vs length and speed, one trajectory figure; d2 + blur: the error figures only.
+    assert len(images) == 5
+    assert all(base64.b64decode(image)[:8] == b"\x89PNG\r\n\x1a\n" for image in images)
+
+
+def test_metrics_json_equals_inputs(report):
+    metrics = json.loads(report["paths"]["metrics.json"].read_text())
+    assert list(metrics) == ["d1", "d2 + blur"]
+    assert "ST-VO (Flow)" not in metrics["d1"] and "geometric" not in metrics["d2 + blur"]
+    for method, evaluation in report["evaluations"].items():
+        entry = metrics["d1"][method]
+        assert entry == {k: evaluation[k] for k in ("t_err_pct", "r_err_deg_per_m", "segments")}
+    assert metrics["d2 + blur"]["LS-VO (BF)"]["t_err_pct"] == report["evaluations"]["geometric"]["t_err_pct"]
+
+
+def test_csv_rows(report):
+    for name, rows_key, x_key in (("errors_by_length.csv", "per_length", "length_m"),
+                                  ("errors_by_speed.csv", "per_speed", "speed_kmh")):
+        with open(report["paths"][name], newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        runs = [r for r in report["results"] if r.evaluation != FAIL]
+        assert len(rows) == sum(len(r.evaluation[rows_key]) for r in runs) > 0
+        first = next(r for r in rows if r["method"] == "LS-VO (BF)" and r["variant"] == "d1")
+        expected = report["evaluations"]["LS-VO (BF)"][rows_key][0]
+        assert float(first[x_key]) == expected[x_key] and float(first["t_err_pct"]) == expected["t_err_pct"]
+        assert set(rows[0]) == {"variant", "method", x_key, "segments", "t_err_pct", "r_err_deg_per_m"}
+
+
+def test_per_sequence_table_and_duplicates(report, tmp_path):
+    markdown = report["paths"]["report.md"].read_text()
+    assert "## d1: per sequence" in markdown and "| 09 |" in markdown and "| 10 |" in markdown
+    with pytest.raises(ValueError, match="two results"):
+        build_report([RunResult("geometric", "d1", FAIL), RunResult("geometric", "d1", FAIL)], tmp_path, "k", "t")
+    with pytest.raises(ValueError, match="evaluation dict"):
+        build_report([RunResult("geometric", "d1", {"x": 1})], tmp_path, "k", "t")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium not installed")
+def test_html_renders_in_headless_chromium(report, tmp_path):
+    shot = tmp_path / "shot.png"
+    command = [
+        "chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={shot}", "--window-size=1280,2000",
+        report["paths"]["report.html"].resolve().as_uri(),
+    ]
+    subprocess.run(command, check=True, capture_output=True, timeout=60)
+    import matplotlib.image
+
+    pixels = matplotlib.image.imread(shot)
+    assert pixels.shape[:2] == (2000, 1280)
+    assert pixels[..., :3].std() > 0.05  # not a blank page
