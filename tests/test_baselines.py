@@ -1,0 +1,159 @@
+"""Monocular geometric VO baseline: real KITTI frames (gt and road-plane scale), failure policy, road fit."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.datasets.kitti import open_sequence
+from pipeline.errors import InputError
+from pipeline.evaluation.baselines import VoOptions, iter_images, run_mono_vo, run_variant
+from pipeline.evaluation.groundplane import GroundOptions, fit_plane, ground_scale
+from pipeline.evaluation.kitti_metric import relative_pose_errors
+from pipeline.geometry import relative_pose
+
+
+@pytest.fixture(scope="module")
+def kitti(reference: Path):
+    root = reference / "kitti_mini"
+    if not root.is_dir():
+        pytest.skip("kitti_mini reference data is not present")
+    return open_sequence(root, "00", "image_0")
+
+
+def path_length(poses: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
+
+
+def heading_deg(poses: np.ndarray) -> np.ndarray:
+    """Yaw of the camera's forward axis in the world x-z plane, degrees."""
+    return np.degrees(np.arctan2(poses[:, 0, 2], poses[:, 2, 2]))
+
+
+def test_kitti_gt_scale_rotation_and_shape(kitti):
+    frames = list(range(0, 90, 2))  # d2: 45 frames, 78 m
+    result = run_variant(kitti, frames, scale="gt")
+    gt = kitti.poses[frames]
+    assert not result.failed and result.reason == ""
+    assert result.poses.shape == (45, 4, 4)
+    np.testing.assert_allclose(result.poses[0], gt[0])
+    assert result.stats["failed_pairs"] == 0 and result.stats["pairs"] == 44
+    _, rot_err = relative_pose_errors(gt, result.poses)
+    assert np.median(rot_err) < 0.2 and rot_err.max() < 1.0  # degrees per frame pair
+    # Step lengths are the ground truth's, so only direction errors move the end point.
+    assert path_length(result.poses) == pytest.approx(path_length(gt), rel=1e-6)
+    end_error = np.linalg.norm(result.poses[-1, :3, 3] - gt[-1, :3, 3])
+    assert end_error < 0.05 * path_length(gt)
+    assert abs(heading_deg(result.poses)[-1] - heading_deg(gt)[-1]) < 2.0
+
+
+def test_kitti_ground_plane_scale(kitti):
+    frames = list(range(50))  # d1, 42 m
+    result = run_variant(kitti, frames, scale="ground", camera_height=1.65)
+    gt = kitti.poses[frames]
+    assert not result.failed
+    assert result.poses.shape == (50, 4, 4)
+    np.testing.assert_allclose(result.poses[0], gt[0])  # only the start pose comes from the ground truth
+    ratio = path_length(result.poses) / path_length(gt)
+    assert 0.85 < ratio < 1.15
+    steps_gt = np.linalg.norm(relative_pose(gt[:-1], gt[1:])[:, :3, 3], axis=1)
+    assert np.median(np.array(result.stats["scales"]) / steps_gt) == pytest.approx(1.0, abs=0.1)
+    assert result.stats["scale_fallbacks"] < 0.3 * result.stats["pairs"]
+
+
+def test_single_bad_frame_is_held_not_failed(kitti):
+    frames = list(range(0, 40, 2))
+    images = list(iter_images(kitti.image_paths[i] for i in frames))
+    images[10] = np.zeros_like(images[10])  # one dropped frame: pairs 9->10 and 10->11 fail
+    options = VoOptions(max_failed_fraction=0.15)  # the default 5 % would fail 2 of 19 pairs
+    result = run_mono_vo(images, kitti.camera[:, :3], scale="gt", gt_poses=kitti.poses[frames], options=options)
+    assert not result.failed
+    assert result.stats["failed_pairs"] == 2 and result.stats["longest_failed_run"] == 2
+    assert result.poses.shape == (20, 4, 4)
+    # Held at constant velocity with the gt step length: the end stays close to the truth.
+    end_error = np.linalg.norm(result.poses[-1, :3, 3] - kitti.poses[frames[-1], :3, 3])
+    assert end_error < 0.05 * path_length(kitti.poses[frames])
+
+
+def test_standing_still_gives_identity_motion(kitti):
+    frames = list(range(0, 12, 2)) + [10] * 4 + list(range(12, 20, 2))
+    images = iter_images(kitti.image_paths[i] for i in frames)
+    result = run_mono_vo(images, kitti.camera[:, :3], scale="ground")
+    assert not result.failed
+    assert result.stats["static_pairs"] == 4
+    for k in range(6, 10):
+        np.testing.assert_array_equal(result.poses[k], result.poses[5])
+    assert np.linalg.norm(result.poses[-1, :3, 3] - result.poses[5, :3, 3]) > 3.0  # moves on afterwards
+
+
+def test_too_many_bad_frames_fail(kitti):
+    real = list(iter_images(kitti.image_paths[:4]))
+    black = np.zeros_like(real[0])
+    run = run_mono_vo(real + [black] * 8, kitti.camera[:, :3], options=VoOptions(max_failed_run=5))
+    assert run.failed and run.poses is None
+    assert run.reason == "tracking lost for more than 5 consecutive frames at frame 9: too few tracked features (0 < 50)"
+    share = run_mono_vo(real[:3] + [black] + real[3:], kitti.camera[:, :3])  # 2 held pairs of 4
+    assert share.failed and share.reason == "2 of 4 frame pairs failed (> 5%): too few tracked features (0 < 50)"
+    assert share.stats["longest_failed_run"] == 2
+
+
+def test_identical_and_black_frames_fail(kitti):
+    frame = next(iter_images(kitti.image_paths[:1]))
+    identical = run_mono_vo([frame] * 8, kitti.camera[:, :3])
+    assert identical.failed and identical.poses is None
+    assert identical.reason == "no motion: every frame pair below the static-flow threshold"
+    assert identical.stats["static_pairs"] == 7
+    black = run_mono_vo([np.zeros((120, 160), np.uint8)] * 8, np.array([[100.0, 0, 80], [0, 100, 60], [0, 0, 1]]))
+    assert black.failed and black.poses is None
+    assert "too few tracked features (0 < 50)" in black.reason
+
+
+def test_bad_arguments():
+    K = np.eye(3)
+    with pytest.raises(InputError, match="needs gt_poses"):
+        run_mono_vo([np.zeros((8, 8), np.uint8)] * 2, K, scale="gt")
+    with pytest.raises(InputError, match="unknown scale mode"):
+        run_mono_vo([], K, scale="metric")
+    with pytest.raises(InputError, match="grey uint8"):
+        run_mono_vo([np.zeros((8, 8), np.float32)] * 2, K)
+    assert run_mono_vo([np.zeros((8, 8), np.uint8)], K).reason == "fewer than two frames"
+
+
+def road_scene(rng: np.random.Generator, height: float = 1.65, pitch_deg: float = 2.0, n: int = 300):
+    """Road points (n, 3) at `height` below a pitched camera, plus 30 % wall outliers, camera frame."""
+    xz = np.column_stack([rng.uniform(-6, 6, n), rng.uniform(4, 25, n)])
+    road = np.column_stack([xz[:, 0], np.full(n, height), xz[:, 1]])
+    walls = np.column_stack([np.full(n * 3 // 10, -5.0), rng.uniform(-1.0, 1.2, n * 3 // 10), rng.uniform(4, 25, n * 3 // 10)])
+    c, s = np.cos(np.radians(pitch_deg)), np.sin(np.radians(pitch_deg))
+    pitch = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    return np.vstack([road, walls]) @ pitch.T, pitch
+
+
+def test_fit_plane_recovers_pitched_road():
+    rng = np.random.default_rng(3)
+    points, pitch = road_scene(rng)
+    points[:300] += rng.normal(0, 0.02, (300, 3))
+    normal, dist, inliers = fit_plane(points, GroundOptions(), rng)
+    assert dist == pytest.approx(1.65, abs=0.01)
+    np.testing.assert_allclose(normal, pitch @ [0, 1, 0], atol=0.01)
+    assert 280 <= inliers <= 320
+    assert fit_plane(points[300:], GroundOptions(), rng) is None  # walls alone are no road
+
+
+def test_ground_scale_from_projected_pixels():
+    rng = np.random.default_rng(4)
+    points, _ = road_scene(rng)
+    K = np.array([[718.856, 0, 607.1928], [0, 718.856, 185.2157], [0, 0, 1]])
+    angle = np.radians(1.0)  # small yaw, then 0.9 m forward: x1 = R x0 + t
+    R = np.array([[np.cos(angle), 0, np.sin(angle)], [0, 1, 0], [-np.sin(angle), 0, np.cos(angle)]])
+    t = -R @ np.array([0.05, 0.0, 0.9])
+    def project(x):
+        uv = x @ K.T
+        return uv[:, :2] / uv[:, 2:]
+    p0, p1 = project(points), project(points @ R.T + t)
+    inside = (p0[:, 0] > 0) & (p0[:, 0] < 1241) & (p0[:, 1] < 376) & (p1[:, 0] > 0) & (p1[:, 0] < 1241) & (p1[:, 1] < 376)
+    scale, count = ground_scale(p0[inside], p1[inside], K, R, t / np.linalg.norm(t), 376, 1.65, GroundOptions(), rng)
+    assert scale == pytest.approx(np.linalg.norm(t), rel=1e-6)
+    assert count > 50
