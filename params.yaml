@@ -60,7 +60,7 @@ blur:
 
 flow:
   chunk: 64               # pairs per Zarr chunk
-  dtype: float16          # float16 | int16 (fixed point, 0.01 px)
+  dtype: int16            # int16 (fixed point, 0.01 px, Blosc lz4: 3.7x smaller) | float16
   scheduler: null         # null = local threads; "processes"; or a Dask scheduler address tcp://host:port
   bf:
     preset: pipeline      # pipeline | opencv (the reference values of OpenCV's CUDA BroxOpticalFlow)
