@@ -1,0 +1,235 @@
+"""Pretraining FlowNet on synthetic pairs with exact flow: the project's default weights.
+
+FlyingChairs-like pairs (`pipeline.datasets.synthetic.chairs`), optionally mixed with pairs from an
+``extra_pairs`` iterator (e.g. the synthetic driving world's ground-truth flow), trained as
+FlowNetPytorch trains: multi-scale EPE on flow / div_flow with weights 0.32 .. 0.005 (flow2 ..
+flow6), targets area-downsampled, Adam. Augmentation: photometric jitter and flips (with the flow
+sign changed). Resumable: the optimiser, step and RNG states live in ``<out stem>.resume.pt``,
+written atomically every ``checkpoint_every`` steps; the final model is the project checkpoint
+format (`checkpoints.make_checkpoint`, source "pretrained", clement normalisation).
+"""
+
+import logging
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from pipeline.datasets.synthetic.chairs import render_chairs_pair
+from pipeline.errors import InputError
+
+from . import default_device, infer_flow
+from .checkpoints import NORMALISATIONS, read_torch_file, checkpoint_info, make_checkpoint, save_checkpoint
+from .networks import DIV_FLOW, SIZE_MULTIPLE, FlowNetBase, Layout, build_flownet, normalise_pair
+
+log = logging.getLogger(__name__)
+
+# FlowNetPytorch's multiscale weights, flow2 (1/4) first .. flow6 (1/64).
+MULTISCALE_WEIGHTS = (0.32, 0.08, 0.02, 0.01, 0.005)
+
+Pair = tuple[np.ndarray, np.ndarray, np.ndarray]  # img1 (H,W,3) uint8, img2, flow (2,H,W) float32
+
+
+def multiscale_epe(
+    flows: tuple[torch.Tensor, ...], target: torch.Tensor, valid: torch.Tensor, div_flow: float = DIV_FLOW,
+    weights: tuple[float, ...] = MULTISCALE_WEIGHTS,
+) -> torch.Tensor:
+    """Weighted sum over scales of the per-sample EPE sum (FlowNetPytorch's ``multiscaleEPE``).
+
+    flows: (flow2, ..., flow6), each (B, 2, h, w) in pixels / div_flow. target: (B, 2, H, W) pixels
+    (non-finite where unknown), valid: (B, 1, H, W) 1 where the target is known. The target is
+    area-downsampled to each scale; only cells whose pixels are all valid count.
+    """
+    target = torch.where(valid.bool(), target, torch.zeros_like(target)) / div_flow
+    loss = target.new_zeros(())
+    for flow, weight in zip(flows, weights):
+        size = flow.shape[-2:]
+        scaled = F.interpolate(target, size, mode="area")
+        known = F.interpolate(valid, size, mode="area") > 0.999
+        epe = torch.linalg.vector_norm(flow - scaled, dim=1, keepdim=True)
+        loss = loss + weight * (epe * known).sum() / flow.shape[0]
+    return loss
+
+
+def flip(images: np.ndarray, flow: np.ndarray, horizontal: bool, vertical: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Mirror a pair: images (2, H, W, 3), flow (2, H, W); u changes sign left-right, v up-down."""
+    if horizontal:
+        images, flow = images[:, :, ::-1], flow[:, :, ::-1] * np.array([-1, 1], np.float32)[:, None, None]
+    if vertical:
+        images, flow = images[:, ::-1], flow[:, ::-1] * np.array([1, -1], np.float32)[:, None, None]
+    return images, flow
+
+
+def augment(rng: np.random.Generator, pair: Pair) -> tuple[np.ndarray, np.ndarray]:
+    """Random flips and photometric jitter of a pair.
+
+    Returns images (2, H, W, 3) float32 0..255 and flow (2, H, W) float32 (signs follow the flips).
+    """
+    img1, img2, flow = pair
+    images, flow = flip(np.stack([img1, img2]).astype(np.float32), flow, rng.random() < 0.5, rng.random() < 0.5)
+    gamma = rng.uniform(0.7, 1.5)
+    contrast = rng.uniform(0.6, 1.4)
+    brightness = rng.normal(0, 20)
+    gains = rng.uniform(0.8, 1.2, 3).astype(np.float32)
+    images = 255 * (images / 255) ** gamma
+    images = ((images - 128) * contrast + 128 + brightness) * gains
+    images[1] += rng.normal(0, 4)  # the second frame slightly brighter or darker
+    images += rng.normal(0, rng.uniform(0, 5), images.shape).astype(np.float32)
+    return np.clip(images, 0, 255).astype(np.float32), np.ascontiguousarray(flow)
+
+
+def fit_pair(rng: np.random.Generator, pair: Pair, size: tuple[int, int]) -> Pair:
+    """A random crop of ``size`` (or a resize, flow rescaled, when the pair is smaller)."""
+    img1, img2, flow = pair
+    height, width = size
+    h, w = img1.shape[:2]
+    if h >= height and w >= width:
+        y, x = int(rng.integers(0, h - height + 1)), int(rng.integers(0, w - width + 1))
+        rows, cols = slice(y, y + height), slice(x, x + width)
+        return img1[rows, cols], img2[rows, cols], flow[:, rows, cols]
+    scale = np.array([width / w, height / h], np.float32)[:, None, None]
+    resized = [cv2.resize(a, (width, height), interpolation=cv2.INTER_LINEAR) for a in (img1, img2)]
+    flow = np.stack([cv2.resize(c, (width, height), interpolation=cv2.INTER_LINEAR) for c in flow]) * scale
+    return resized[0], resized[1], flow
+
+
+def _batch(rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_fraction, device):
+    """A training batch: normalised input (B, 6, H, W), target flow (B, 2, H, W), valid (B, 1, H, W)."""
+    images, flows = [], []
+    for _ in range(batch_size):
+        if extra_pairs is not None and rng.random() < extra_fraction:
+            pair = next(extra_pairs)
+        elif fixed_pairs is not None:
+            pair = fixed_pairs[int(rng.integers(len(fixed_pairs)))]
+        else:
+            pair = render_chairs_pair(rng, *render_size)
+        pair = fit_pair(rng, pair, size)
+        pair_images, flow = augment(rng, pair)
+        images.append(pair_images)
+        flows.append(flow)
+    images = torch.from_numpy(np.stack(images)).to(device).permute(1, 0, 4, 2, 3)  # (2, B, 3, H, W)
+    target = torch.from_numpy(np.stack(flows)).to(device)
+    valid = torch.isfinite(target).all(dim=1, keepdim=True).float()
+    return normalise_pair(images[0], images[1], NORMALISATIONS["pretrained"]), target, valid
+
+
+def resume_path(out: Path) -> Path:
+    """Where the training state of ``out`` lives (optimiser, step, RNG states, loss history)."""
+    return out.with_name(out.stem + ".resume.pt")
+
+
+def _show_progress() -> bool:
+    return sys.stderr.isatty() and os.environ.get("CI", "").lower() != "true"
+
+
+def pretrain(
+    out: str | Path,
+    variant: str = "S",
+    steps: int = 200,
+    batch_size: int = 4,
+    lr: float = 1e-4,
+    size: tuple[int, int] = (64, 128),
+    render_size: tuple[int, int] | None = None,
+    seed: int = 0,
+    resume: bool = True,
+    batch_norm: bool = True,
+    n_pairs: int | None = None,
+    extra_pairs: Iterator[Pair] | None = None,
+    extra_fraction: float = 0.5,
+    checkpoint_every: int = 100,
+    device: str | torch.device | None = None,
+    progress: bool | None = None,
+) -> dict:
+    """Train FlowNet from scratch on synthetic pairs and write the project checkpoint ``out``.
+
+    size: training crop (H, W), multiples of 64. render_size: chairs pairs are rendered at this
+    size (default ``size``) and cropped; their motions scale with the render size. n_pairs: train
+    on a fixed set of that many chairs pairs (None: a new pair for every sample). extra_pairs: an iterator of (img1, img2, flow)
+    pairs (flow may be non-finite where unknown) used for a fraction ``extra_fraction`` of the
+    samples; its position is not part of the resume state. Deterministic on CPU for a seed, also
+    across a resume. Returns the checkpoint info (``training`` holds the settings and losses).
+    """
+    out = Path(out)
+    height, width = size
+    render_size = tuple(render_size or size)
+    if height % SIZE_MULTIPLE or width % SIZE_MULTIPLE:
+        raise InputError(f"{out}: pretraining size must be multiples of {SIZE_MULTIPLE}, got {height}x{width}")
+    device = torch.device(device) if device is not None else default_device()
+    settings = {
+        "variant": variant, "batch_size": batch_size, "lr": lr, "size": [height, width],
+        "render_size": list(render_size), "seed": seed,
+        "batch_norm": batch_norm, "n_pairs": n_pairs, "extra_fraction": extra_fraction if extra_pairs else 0.0,
+    }
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = build_flownet(Layout(variant=variant, batch_norm=batch_norm)).to(device)
+    with torch.no_grad():  # start from zero flow: a short run then improves on "no motion" at once
+        for name in ("predict_flow6", "predict_flow5", "predict_flow4", "predict_flow3", "predict_flow2"):
+            getattr(model, name).weight.zero_()
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)  # fused: 3-5x faster on CPU
+    fixed_pairs = [render_chairs_pair(rng, *render_size) for _ in range(n_pairs)] if n_pairs else None
+    step, losses = 0, []
+
+    state_file = resume_path(out)
+    state = read_torch_file(state_file) if resume and state_file.exists() else None
+    if state is not None and state["settings"] != settings:
+        log.warning("%s: saved with other settings %s: starting afresh", state_file, state["settings"])
+        state = None
+    if state is not None:
+        model.load_state_dict(state["state_dict"])
+        optimizer.load_state_dict(state["optimizer"])
+        rng.bit_generator.state = state["numpy_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        step, losses = state["step"], list(state["losses"])
+
+    def save_state() -> None:
+        save_checkpoint(state_file, {
+            "settings": settings, "step": step, "losses": losses,
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "optimizer": optimizer.state_dict(), "numpy_rng": rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+        })
+
+    model.train()
+    show = _show_progress() if progress is None else progress
+    with tqdm(total=steps, initial=min(step, steps), disable=not show, desc=f"pretrain FlowNet{variant}") as bar:
+        while step < steps:
+            x, target, valid = _batch(
+                rng, batch_size, (height, width), render_size, fixed_pairs, extra_pairs, extra_fraction, device
+            )
+            loss = multiscale_epe(model(x), target, valid)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            step += 1
+            losses.append(loss.item())
+            bar.update(1)
+            bar.set_postfix(loss=f"{losses[-1]:.1f}")
+            if step % checkpoint_every == 0 or step == steps:
+                save_state()
+
+    checkpoint = make_checkpoint(model.eval(), "pretrained", training={**settings, "steps": step, "losses": losses})
+    save_checkpoint(out, checkpoint)
+    return checkpoint_info(checkpoint)
+
+
+def chairs_test_pairs(count: int, height: int, width: int, seed: int = 12345) -> list[Pair]:
+    """A fixed set of held-out chairs pairs (use a seed other than the training seed)."""
+    rng = np.random.default_rng(seed)
+    return [render_chairs_pair(rng, height, width) for _ in range(count)]
+
+
+def mean_epe(model: FlowNetBase, info: dict, pairs: list[Pair], device=None) -> float:
+    """Mean end-point error of the model's flow over pairs, at the pairs' resolution."""
+    first = np.stack([p[0] for p in pairs])
+    second = np.stack([p[1] for p in pairs])
+    truth = np.stack([p[2] for p in pairs])
+    flow = infer_flow(model, info, first, second, device=device)
+    return float(np.linalg.norm(flow - truth, axis=1).mean())

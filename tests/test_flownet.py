@@ -1,0 +1,245 @@
+"""FlowNet: correlation, public checkpoint layouts, pixel units, chairs data, pretraining, benchmark."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from pipeline.datasets.synthetic.chairs import render_chairs_pair
+from pipeline.errors import InputError
+from pipeline.flow.flownet import flownet_flow, import_checkpoint, load_checkpoint, network_size
+from pipeline.flow.flownet.checkpoints import NORMALISATIONS, make_checkpoint, save_checkpoint, sha256_file
+from pipeline.flow.flownet.correlation import correlate, correlation_offsets
+from pipeline.flow.flownet.networks import Layout, build_flownet, normalise_pair
+from pipeline.flow.flownet.pretrain import chairs_test_pairs, flip, mean_epe, multiscale_epe, pretrain, resume_path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def naive_correlation(first, second, max_displacement, stride):
+    b, c, h, w = first.shape
+    offsets = correlation_offsets(max_displacement, stride)
+    out = torch.zeros(b, len(offsets), h, w, dtype=first.dtype)
+    for k, (dy, dx) in enumerate(offsets):
+        for y in range(h):
+            for x in range(w):
+                if 0 <= y + dy < h and 0 <= x + dx < w:
+                    out[:, k, y, x] = (first[:, :, y, x] * second[:, :, y + dy, x + dx]).sum(1) / c
+    return out
+
+
+@pytest.mark.parametrize("max_displacement, stride, size", [(4, 2, (7, 9)), (20, 2, (5, 6)), (3, 1, (6, 5))])
+def test_correlation_matches_naive_loop(max_displacement, stride, size):
+    gen = torch.Generator().manual_seed(0)
+    first, second = torch.randn(2, 2, 3, *size, generator=gen, dtype=torch.float64)
+    fast = correlate(first, second, max_displacement, stride)
+    assert fast.shape == (2, (2 * max_displacement // stride + 1) ** 2, *size)
+    torch.testing.assert_close(fast, naive_correlation(first, second, max_displacement, stride))
+
+
+@pytest.mark.parametrize("dx, dy", [(4, -2), (-10, 6), (0, 0)])
+def test_correlation_channel_order_is_dy_major(dx, dy):
+    features = torch.randn(1, 64, 40, 40, generator=torch.Generator().manual_seed(1))
+    second = torch.roll(features, shifts=(dy, dx), dims=(2, 3))  # second[y + dy, x + dx] = first[y, x]
+    volume = correlate(features, second)[0, :, 12:-12, 12:-12].mean(dim=(1, 2))
+    assert volume.shape == (441,)
+    assert int(volume.argmax()) == ((dy + 20) // 2) * 21 + (dx + 20) // 2
+    assert correlation_offsets()[int(volume.argmax())] == (dy, dx)
+
+
+# Which layers each public file has (see NOTES.md): variant, batch norm, deconv/predict/upsampled biases.
+PUBLIC_FILES = {
+    "flownets_EPE1.951": ("clement", Layout("S")),
+    "flownets_bn_EPE2.459": ("clement", Layout("S", batch_norm=True)),
+    "flownetc_EPE1.766": ("clement", Layout("C")),
+    "flownets_from_caffe": ("clement-caffe", Layout("S")),
+    "FlowNet2-S": ("nvidia", Layout("S", deconv_bias=True, predict_bias=True)),
+    "FlowNet2-C": ("nvidia", Layout("C", deconv_bias=True, predict_bias=True, upsample_bias=True)),
+}
+
+
+def public_file(path: Path, layout: Layout, source: str, seed: int = 0) -> torch.nn.Module:
+    """A checkpoint in a public layout, with random weights, as the ports save them."""
+    torch.manual_seed(seed)
+    model = build_flownet(layout)
+    state = model.state_dict()
+    if source.startswith("clement"):
+        state = {k: v for k, v in state.items() if not k.endswith("num_batches_tracked")}  # old PyTorch
+        data = {"epoch": 300, "arch": "flownets", "state_dict": state, "best_EPE": 1.95, "div_flow": 20}
+    else:
+        data = {"epoch": 0, "best_EPE": torch.tensor(3.5), "state_dict": state}
+    torch.save(data, path)
+    return model.eval()
+
+
+# Each round trip writes and reads 150 MB: one runs in the quick tier, the others with the slow ones.
+@pytest.mark.parametrize(
+    "name", [n if n == "FlowNet2-C" else pytest.param(n, marks=pytest.mark.slow) for n in PUBLIC_FILES]
+)
+def test_public_layouts_load_strictly(tmp_path, name):
+    source, layout = PUBLIC_FILES[name]
+    path = tmp_path / f"{name}.pth"
+    original = public_file(path, layout, source)
+    info = import_checkpoint(path, source, tmp_path / "MODEL.pt")
+    assert info["layout"] == layout.as_dict()
+    assert info["normalisation"] == NORMALISATIONS[source]
+    assert info["source"] == source and info["source_sha256"] == sha256_file(path)
+    assert info["div_flow"] == 20.0
+    model, loaded = load_checkpoint(tmp_path / "MODEL.pt")
+    assert loaded == info
+    x = torch.randn(1, 6, 64, 64, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        torch.testing.assert_close(model(x)[0], original(x)[0])
+
+
+def test_normalisations():
+    first = torch.zeros(1, 3, 2, 2)
+    first[:, 0] = 255.0  # pure red
+    second = torch.zeros(1, 3, 2, 2)
+    clement = normalise_pair(first, second, NORMALISATIONS["clement"])[0, :, 0, 0]
+    torch.testing.assert_close(clement, torch.tensor([0.55, -0.432, -0.411, -0.45, -0.432, -0.411]))
+    caffe = normalise_pair(first, second, NORMALISATIONS["clement-caffe"])[0, :, 0, 0]
+    torch.testing.assert_close(caffe, torch.tensor([-0.411, -0.432, 0.55, -0.411, -0.432, -0.45]))
+    nvidia = normalise_pair(first, second, NORMALISATIONS["nvidia"])[0, :, 0, 0]
+    torch.testing.assert_close(nvidia, torch.tensor([0.5, 0.0, 0.0, -0.5, 0.0, 0.0]))
+
+
+def test_wrong_layout_fails_with_clear_message(tmp_path):
+    good = build_flownet(Layout("S")).state_dict()
+    state = dict(good)
+    state.pop("predict_flow2.weight")
+    state["flow_head.weight"] = torch.zeros(2)
+    torch.save({"state_dict": state}, tmp_path / "renamed.pth")
+    with pytest.raises(InputError, match=r"renamed.pth.*1 missing keys \(predict_flow2.weight\).*1 unexpected keys \(flow_head.weight\)"):
+        import_checkpoint(tmp_path / "renamed.pth", "clement", tmp_path / "out.pt")
+
+    torch.save({"state_dict": {f"layer{i}.weight": torch.zeros(1) for i in range(10)}}, tmp_path / "other.pth")
+    with pytest.raises(InputError, match=r"10 unexpected keys \(layer0.weight, layer1.weight, layer2.weight, layer3.weight and 6 more\)"):
+        import_checkpoint(tmp_path / "other.pth", "nvidia", tmp_path / "out.pt")
+
+    wide = dict(good)
+    wide["conv1.0.weight"] = torch.zeros(64, 12, 7, 7)  # flownet2's inner FlowNetS takes 12 channels
+    torch.save({"state_dict": wide}, tmp_path / "wide.pth")
+    with pytest.raises(InputError, match=r"wrong shape \(conv1.0.weight \(64, 12, 7, 7\) != \(64, 6, 7, 7\)\)"):
+        import_checkpoint(tmp_path / "wide.pth", "nvidia", tmp_path / "out.pt")
+    assert not (tmp_path / "out.pt").exists()
+
+    with pytest.raises(InputError, match="not a project FlowNet checkpoint"):
+        load_checkpoint(tmp_path / "wide.pth")
+
+
+def test_flow_comes_back_in_input_pixels(tmp_path):
+    """A network whose flow2 is forced to a constant: pixels at the input resolution, u and v rescaled."""
+    model = build_flownet(Layout("S", predict_bias=True))
+    with torch.no_grad():
+        model.predict_flow2.weight.zero_()
+        model.predict_flow2.bias.copy_(torch.tensor([0.5, -0.25]))  # x div_flow 20 -> (10, -5) network px
+    save_checkpoint(tmp_path / "const.pt", make_checkpoint(model, "pretrained"))
+    grey = np.random.default_rng(0).integers(0, 256, (2, 94, 300), dtype=np.uint8)
+    assert network_size(94, 300) == (128, 384)
+    flow = flownet_flow(grey, grey, tmp_path / "const.pt", batch_size=1)
+    assert flow.shape == (2, 2, 94, 300) and flow.dtype == np.float32
+    np.testing.assert_allclose(flow[:, 0], 10 * 300 / 384, rtol=1e-5)
+    np.testing.assert_allclose(flow[:, 1], -5 * 94 / 128, rtol=1e-5)
+    colour = np.repeat(grey[..., None], 3, axis=-1)[:1]
+    small = flownet_flow(colour, colour, tmp_path / "const.pt", size=(64, 192))
+    np.testing.assert_allclose(small[:, 0], 10 * 300 / 192, rtol=1e-5)
+    np.testing.assert_allclose(small[:, 1], -5 * 94 / 64, rtol=1e-5)
+
+
+def test_checkpoint_is_required_unless_random_is_asked_for(tmp_path):
+    frames = np.zeros((1, 64, 64), np.uint8)
+    with pytest.raises(InputError, match="no checkpoint"):
+        flownet_flow(frames, frames, None)
+    with pytest.raises(InputError, match="not found"):
+        flownet_flow(frames, frames, tmp_path / "missing.pt")
+    with pytest.raises(InputError, match="uint8"):
+        flownet_flow(frames.astype(np.float32), frames, None, allow_random=True)
+    flow = flownet_flow(frames, frames, None, allow_random=True)
+    assert flow.shape == (1, 2, 64, 64) and np.isfinite(flow).all()
+
+
+def warp_error(img1, img2, flow):
+    """Mean |img1 - img2 warped back through flow| where the warp stays inside the frame."""
+    h, w = img1.shape[:2]
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    warped = cv2.remap(img2.astype(np.float32), xs + flow[0], ys + flow[1], cv2.INTER_LINEAR, borderValue=-1)
+    inside = (warped >= 0).all(axis=-1)
+    return float(np.abs(warped - img1)[inside].mean())
+
+
+def test_chairs_pairs_are_deterministic_with_exact_flow():
+    a = render_chairs_pair(np.random.default_rng(3), 64, 96)
+    b = render_chairs_pair(np.random.default_rng(3), 64, 96)
+    assert a[0].shape == (64, 96, 3) and a[0].dtype == np.uint8 and a[2].shape == (2, 64, 96)
+    assert a[2].dtype == np.float32 and all(np.array_equal(x, y) for x, y in zip(a, b))
+    for objects in [(0, 1), (3, 4)]:
+        img1, img2, flow = render_chairs_pair(np.random.default_rng(4), 96, 128, objects=objects)
+        assert np.abs(flow).max() > 2  # it moves
+        exact = warp_error(img1, img2, flow)
+        # Bilinear resampling of the finest texture octave leaves a few grey levels; off by one pixel is much worse.
+        assert exact < 0.6 * warp_error(img1, img2, flow + 1.0)
+        assert exact < 0.6 * warp_error(img1, img2, np.zeros_like(flow))
+
+
+def test_flip_changes_flow_sign():
+    img1 = np.random.default_rng(5).integers(0, 256, (16, 20, 3)).astype(np.float32)
+    img2 = np.roll(img1, shift=(1, 2), axis=(0, 1))  # moves right 2, down 1
+    flow = np.stack([np.full((16, 20), 2.0), np.full((16, 20), 1.0)]).astype(np.float32)
+    images, flipped = flip(np.stack([img1, img2]), flow, horizontal=True, vertical=True)
+    np.testing.assert_array_equal(flipped[0], -2.0)
+    np.testing.assert_array_equal(flipped[1], -1.0)
+    np.testing.assert_array_equal(np.roll(images[0], shift=(-1, -2), axis=(0, 1)), images[1])
+
+
+def test_multiscale_epe_values():
+    flows = tuple(torch.zeros(2, 2, 16 // 2**k, 16 // 2**k) for k in range(5))
+    target = torch.zeros(2, 2, 64, 64)
+    target[:, 0], target[:, 1] = 60.0, 80.0  # |flow| = 100 px = 5 in div_flow units
+    valid = torch.ones(2, 1, 64, 64)
+    expected = sum(w * 5.0 * (16 // 2**k) ** 2 for k, w in enumerate((0.32, 0.08, 0.02, 0.01, 0.005)))
+    assert float(multiscale_epe(flows, target, valid)) == pytest.approx(expected)
+    valid[:, :, :32] = 0  # the upper half unknown: only the lower half counts, and flow6's one cell drops
+    assert float(multiscale_epe(flows, target, valid)) == pytest.approx((expected - 0.005 * 5.0) / 2)
+
+
+@pytest.mark.slow
+def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path):
+    settings = dict(variant="S", batch_size=2, lr=2e-4, size=(64, 64), n_pairs=3, seed=7, progress=False)
+    pairs = chairs_test_pairs(3, 64, 64, seed=7)  # n_pairs=3 renders this same tiny set first
+    info = pretrain(tmp_path / "a.pt", steps=30, checkpoint_every=30, **settings)
+    model, loaded = load_checkpoint(tmp_path / "a.pt")
+    assert loaded["source"] == "pretrained" and loaded["normalisation"] == NORMALISATIONS["clement"]
+    assert loaded["training"]["steps"] == 30 and info == loaded
+    # The prediction heads start at zero, so the untrained network's EPE is the zero-flow EPE.
+    before = float(np.mean([np.linalg.norm(p[2], axis=0).mean() for p in pairs]))
+    assert mean_epe(model, loaded, pairs) < 0.95 * before  # measured 0.91 (30 steps, CPU)
+
+    # Two steps then a resume to four give the same weights as four steps in one go.
+    pretrain(tmp_path / "b.pt", steps=4, **settings)
+    pretrain(tmp_path / "c.pt", steps=2, **settings)
+    assert resume_path(tmp_path / "c.pt").exists()
+    pretrain(tmp_path / "c.pt", steps=4, **settings)
+    b, c = (torch.load(tmp_path / f"{n}.pt", weights_only=True) for n in "bc")
+    assert b["training"]["losses"] == c["training"]["losses"]
+    for key, value in b["state_dict"].items():
+        torch.testing.assert_close(c["state_dict"][key], value, rtol=0, atol=0)
+    with pytest.raises(InputError, match="other settings"):
+        pretrain(tmp_path / "c.pt", steps=5, **{**settings, "lr": 1e-3})
+
+
+@pytest.mark.slow
+def test_benchmark_script_writes_table_and_json(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("bench_flownet", ROOT / "benchmarks" / "bench_flownet.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "flownet.json"
+    bench.main(["--batch-sizes", "1", "--repeats", "1", "--input-size", "30", "60", "--out", str(out)])
+    results = json.loads(out.read_text())
+    assert {(r["variant"], r["batch_size"]) for r in results["timings"]} == {("S", 1), ("C", 1)}
+    assert all(r["network_size"] == [64, 128] and r["ms_per_pair"] > 0 for r in results["timings"])
+    assert "ms per pair" in capsys.readouterr().out
