@@ -47,6 +47,7 @@ stages:
     outs:
       - data/models/flownet/flownet.pt:
           persist: true
+          cache: false
 
   flow:
     matrix:
@@ -123,6 +124,7 @@ stages:
     outs:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1/model.pt:
           persist: true
+          cache: false
     plots:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1/log.csv:
           persist: true
@@ -148,6 +150,7 @@ stages:
     outs:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3/model.pt:
           persist: true
+          cache: false
     plots:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3/log.csv:
           persist: true

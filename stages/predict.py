@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from pipeline.config import DATA, Params
+from pipeline.datasets.kitti import write_poses
 from pipeline.frames import FrameStore
 from pipeline.io import atomic_path
-from pipeline.predict import predict_to_file
+from pipeline.predict import Predictor
 from stages.common import TESTS, log, parse_run
 from stages.flow import store_path
 
@@ -13,7 +14,7 @@ from stages.flow import store_path
 def run(params: Params, run_name: str) -> None:
     flow, _, training = parse_run(run_name)
     spec, train_spec = params.dataset(), params.train_dataset
-    checkpoint = DATA / "models" / train_spec.name / run_name / "model.pt"
+    predictor = Predictor.load(DATA / "models" / train_spec.name / run_name / "model.pt")
     with atomic_path(DATA / "predictions" / spec.name / run_name) as out:
         for variant in TESTS[training]:
             for sequence in spec.test:
@@ -21,6 +22,6 @@ def run(params: Params, run_name: str) -> None:
                     # every variant starts at frame 0; without ground truth the trajectory starts at identity
                     first = store.poses[0] if store.attrs.get("has_poses", True) else None
                 group = f"{sequence}_{variant}"
-                poses = predict_to_file(checkpoint, store_path(spec, flow, variant), group, out / f"{group}.txt",
-                                        first_pose=first)
+                poses = predictor.trajectory(store_path(spec, flow, variant), group, first_pose=first)
+                write_poses(out / f"{group}.txt", poses)
                 log.info("predict %s %s: %d poses", run_name, group, len(poses))

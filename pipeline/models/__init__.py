@@ -1,0 +1,65 @@
+"""Networks that regress frame-to-frame motion from dense optical flow, and their input encoding.
+
+`build_model(arch, input_hw, channels, output_size)` makes an LS-VO (`lsvo`) or ST-VO (`stvo`);
+both map a flow batch (B, C, H, W) to ``(pose (B, output_size), reconstruction or None)``.
+`prepare_input` turns stored flow (pixels) into what the networks see, in one place for training
+and prediction.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from torch import nn
+
+from pipeline.models.lsvo import LSVO
+from pipeline.models.stvo import STVO
+
+Arch = Literal["lsvo", "stvo"]
+Encoding = Literal["raw", "color"]
+ARCHS: dict[str, type[nn.Module]] = {"lsvo": LSVO, "stvo": STVO}
+CHANNELS: dict[str, int] = {"raw": 2, "color": 3}
+# Published-code parity: raw flow divided by 255, so that the paper's loss weights (beta, lambda)
+# keep the balance they were tuned at; at 300x94 real KITTI flow (DIS on kitti_mini) has a median
+# |flow| of 5 px and a 99th percentile of 18-33 px (d1-d3), so inputs stay well inside [-1, 1].
+DEFAULT_FLOW_SCALE = 1.0 / 255.0
+# Colour encoding: flow magnitude (pixels) of full saturation, one value for the whole dataset so
+# that colour keeps the magnitude (a per-image maximum would hide the speed); 32 px is about the
+# 99th percentile of d2 flow at 300x94 above (d3 flow beyond it is darkened, not clipped).
+DEFAULT_COLOR_MAX_NORM = 32.0
+
+
+def build_model(
+    arch: Arch, input_hw: tuple[int, int] = (94, 300), channels: int = 2, output_size: int = 6
+) -> nn.Module:
+    """A freshly initialised network for (channels, *input_hw) inputs; output_size 7 for quaternions."""
+    if arch not in ARCHS:
+        raise ValueError(f"unknown architecture {arch!r}; expected one of {sorted(ARCHS)}")
+    return ARCHS[arch](tuple(input_hw), channels, output_size)
+
+
+def input_channels(encoding: Encoding) -> int:
+    """Channels the networks see for an input encoding: 2 for raw (u, v), 3 for the colour wheel."""
+    if encoding not in CHANNELS:
+        raise ValueError(f"unknown input encoding {encoding!r}; expected one of {sorted(CHANNELS)}")
+    return CHANNELS[encoding]
+
+
+def prepare_input(
+    flow: np.ndarray,
+    encoding: Encoding = "raw",
+    flow_scale: float = DEFAULT_FLOW_SCALE,
+    color_max_norm: float = DEFAULT_COLOR_MAX_NORM,
+) -> np.ndarray:
+    """Flow (B, 2, H, W) pixels -> network input (B, C, H, W) float32.
+
+    raw: u, v times flow_scale; color: the colour-wheel RGB in [0, 1] (`pipeline.flow.encode`),
+    saturated at color_max_norm pixels (flow_scale does not apply).
+    """
+    input_channels(encoding)
+    if encoding == "color":
+        from pipeline.flow.encode import flow_to_color_batch
+
+        return flow_to_color_batch(flow, color_max_norm)
+    return np.ascontiguousarray(flow, dtype=np.float32) * np.float32(flow_scale)

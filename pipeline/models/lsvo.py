@@ -1,0 +1,87 @@
+"""LS-VO: a flow auto-encoder whose latent space feeds the pose estimator (Costante & Ciarfuglia).
+
+Layer sizes for a (2, 94, 300) KITTI input (any size works; dense sizes follow from it):
+
+    conv1   7x7 s2 p3  -> (64, 47, 150)
+    conv2   5x5 s1 p2  -> (64, 47, 150)
+    conv3   3x3 s4 p1  -> (64, 12, 38)      shared encoder
+    conv4   3x3 s1 p1  -> (64, 12, 38)      latent variables
+    pool4   max 2      -> (64, 6, 19)
+    concat  flatten(conv3) ++ flatten(pool4) = 29,184 + 7,296 = 36,480
+    fc1 -> 1000, fc2 -> 1000, pose -> 6 (7 for quaternions)
+    upconv1 3x3 s4 p1 -> (6, 47, 150)       decoder, on conv4
+    upconv2 1x1 s2    -> (C, 94, 300)       reconstruction of the input
+
+The reconstruction is exactly the input's size (the published code gave 90x304 for 94x300):
+the transposed convolutions are asked for the encoder's own grid sizes (`output_size`), so the
+"crop" of the published decoder is upconv1's padding of 1 (one row/column off each border, which
+also centres each upsampled 3x3 footprint on the conv3 sample it came from) and PyTorch picks the
+output padding (< stride) that lands on conv1's grid and then on the input's. This holds for every
+input size. ReLU after every layer except the pose and reconstruction outputs. Weights start
+Glorot-uniform with zero biases, as in the published (Keras) code.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def conv_out(size: int, kernel: int, stride: int = 1, padding: int = 0) -> int:
+    """Output length of a convolution or pooling along one axis (floor mode)."""
+    return (size + 2 * padding - kernel) // stride + 1
+
+
+class FlattenConcat(nn.Module):
+    """(B, ...) tensors -> (B, sum of their sizes): the fused features of the estimators."""
+
+    def forward(self, *tensors: torch.Tensor) -> torch.Tensor:
+        return torch.cat([t.flatten(1) for t in tensors], dim=1)
+
+
+def conv_relu(c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int = 0) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(c_in, c_out, kernel, stride, padding), nn.ReLU(inplace=True))
+
+
+def dense_relu(n_in: int, n_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, n_out), nn.ReLU(inplace=True))
+
+
+def glorot_init(model: nn.Module) -> None:
+    """Keras defaults: Glorot-uniform weights, zero biases, for every conv and dense layer."""
+    for module in model.modules():
+        if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
+            nn.init.xavier_uniform_(module.weight)
+            nn.init.zeros_(module.bias)
+
+
+class LSVO(nn.Module):
+    """Flow (B, C, H, W) -> (pose (B, output_size), reconstruction (B, C, H, W))."""
+
+    def __init__(self, input_hw: tuple[int, int] = (94, 300), channels: int = 2, output_size: int = 6):
+        super().__init__()
+        height, width = input_hw
+        h3 = conv_out(conv_out(height, 7, 2, 3), 3, 4, 1)
+        w3 = conv_out(conv_out(width, 7, 2, 3), 3, 4, 1)
+        if min(h3, w3) < 2:
+            raise ValueError(f"input {height}x{width} is too small for LS-VO: conv3 would be {h3}x{w3}, pool4 empty")
+        self.conv1 = conv_relu(channels, 64, 7, 2, 3)
+        self.conv2 = conv_relu(64, 64, 5, 1, 2)
+        self.conv3 = conv_relu(64, 64, 3, 4, 1)
+        self.conv4 = conv_relu(64, 64, 3, 1, 1)
+        self.pool4 = nn.MaxPool2d(2)
+        self.concat = FlattenConcat()
+        self.fc1 = dense_relu(64 * h3 * w3 + 64 * (h3 // 2) * (w3 // 2), 1000)
+        self.fc2 = dense_relu(1000, 1000)
+        self.pose = nn.Linear(1000, output_size)
+        self.upconv1 = nn.ConvTranspose2d(64, 6, 3, stride=4, padding=1)
+        self.upconv2 = nn.ConvTranspose2d(6, channels, 1, stride=2)
+        glorot_init(self)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        c1 = self.conv1(x)
+        c3 = self.conv3(self.conv2(c1))
+        latent = self.conv4(c3)
+        pose = self.pose(self.fc2(self.fc1(self.concat(c3, self.pool4(latent)))))
+        up = torch.relu(self.upconv1(latent, output_size=c1.shape[-2:]))
+        return pose, self.upconv2(up, output_size=x.shape[-2:])

@@ -1,0 +1,114 @@
+"""Prediction: a trained network on a flow store group -> relative motions -> absolute trajectory.
+
+The group's pairs must form a chain (each pair starts at the frame the previous one ended at), as
+every variant's do: N pairs give N + 1 poses, one per kept frame of a sub-sampled variant.
+Load a checkpoint once with `Predictor.load` to predict several groups; the functions below are
+one-call shortcuts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+import torch
+
+from pipeline import geometry
+from pipeline.datasets.kitti import write_poses
+from pipeline.errors import InputError
+from pipeline.models import build_model
+from pipeline.training import Chunk, ChunkLoader, batch_transform, load_checkpoint, open_sources
+
+
+@dataclasses.dataclass
+class Predictor:
+    """A trained network in eval mode (channels-last) and its checkpoint's facts, without weights."""
+
+    model: torch.nn.Module
+    state: dict
+    checkpoint: str
+
+    @classmethod
+    def load(
+        cls, checkpoint: str | os.PathLike, device: str | torch.device | None = None, arch: str | None = None
+    ) -> Predictor:
+        """arch: the architecture the caller expects; a checkpoint of another one is an InputError."""
+        state = load_checkpoint(checkpoint)
+        if arch is not None and state["arch"] != arch:
+            raise InputError(f"{checkpoint}: a {state['arch']} checkpoint, not {arch}")
+        channels, height, width = state["input_shape"]
+        model = build_model(state["arch"], (height, width), channels, state["output_size"])
+        try:
+            model.load_state_dict(state["model"])
+        except RuntimeError:
+            raise InputError(
+                f"{checkpoint}: its weights do not fit a {state['arch']} network for {channels}x{height}x{width} input"
+            ) from None
+        device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        # Forward only: channels-last is faster and safe here (its CPU backward of upconv2 is not, see training).
+        model = model.to(device, memory_format=torch.channels_last).eval()
+        facts = {k: v for k, v in state.items() if k not in ("model", "optimizer", "scaler", "rng")}
+        return cls(model, facts, os.fspath(checkpoint))
+
+    def targets(self, store: str, group: str, batch_size: int = 64) -> np.ndarray:
+        """Predicted targets (N, 6|7) float64 of the N pairs of `store`/`group`, in pair order."""
+        return self._targets(self._open(store, group), batch_size)
+
+    def trajectory(
+        self, store: str, group: str, first_pose: np.ndarray | None = None, batch_size: int = 64
+    ) -> np.ndarray:
+        """Absolute poses (N + 1, 4, 4) of the group's kept frames: P_0 = first_pose (identity) and
+        P_k = P_{k-1} @ T_k with T_k the predicted motion of pair k."""
+        source = self._open(store, group)
+        pairs = source.pairs
+        if len(pairs) > 1 and not np.array_equal(pairs[1:, 0], pairs[:-1, 1]):
+            raise InputError(f"{store}/{group}: pairs do not form a chain of frames; no trajectory to integrate")
+        return geometry.trajectory_from_targets(self._targets(source, batch_size), first_pose)
+
+    def _open(self, store: str, group: str):
+        (source,) = open_sources([(store, group)], need_targets=False)
+        expected = list(self.state["input_shape"][1:])
+        if list(source.shape[2:]) != expected:
+            raise InputError(
+                f"{store}/{group}: flow is {source.shape[2]}x{source.shape[3]} (HxW) but {self.checkpoint} "
+                f"expects {expected[0]}x{expected[1]}"
+            )
+        return source
+
+    def _targets(self, source, batch_size: int) -> np.ndarray:
+        chunks = [Chunk(0, start, stop) for start, stop in source.chunk_bounds()]
+        state = self.state
+        transform = batch_transform(state["encoding"], state["flow_scale"], "euler", state["color_max_norm"])
+        device = next(self.model.parameters()).device
+        out = [np.zeros((0, state["output_size"]))]
+        with torch.inference_mode():
+            for x, _ in ChunkLoader([source], chunks, batch_size, transform).epoch():
+                pose, _ = self.model(x.to(device).contiguous(memory_format=torch.channels_last))
+                out.append(pose.double().cpu().numpy())
+        return np.concatenate(out)
+
+
+def predict_targets(
+    checkpoint: str | os.PathLike, store: str, group: str, device: str | torch.device | None = None,
+    batch_size: int = 64, arch: str | None = None,
+) -> np.ndarray:
+    """`Predictor.load(checkpoint, device, arch).targets(store, group, batch_size)`: (N, 6|7)."""
+    return Predictor.load(checkpoint, device, arch).targets(store, group, batch_size)
+
+
+def predict_trajectory(
+    checkpoint: str | os.PathLike, store: str, group: str, first_pose: np.ndarray | None = None,
+    device: str | torch.device | None = None, batch_size: int = 64, arch: str | None = None,
+) -> np.ndarray:
+    """`Predictor.load(checkpoint, device, arch).trajectory(store, group, first_pose)`: (N + 1, 4, 4)."""
+    return Predictor.load(checkpoint, device, arch).trajectory(store, group, first_pose, batch_size)
+
+
+def predict_to_file(
+    checkpoint: str | os.PathLike, store: str, group: str, out: str | os.PathLike, **kwargs
+) -> np.ndarray:
+    """`predict_trajectory(checkpoint, store, group, **kwargs)` written to `out` as a KITTI pose file."""
+    poses = predict_trajectory(checkpoint, store, group, **kwargs)
+    write_poses(out, poses)
+    return poses

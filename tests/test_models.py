@@ -1,0 +1,132 @@
+"""Networks: every layer's shape for KITTI and Malaga inputs, parameter counts, exact-size
+reconstruction, output sizes, input encoding, and the summary dict and table."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.models import build_model, input_channels, prepare_input
+from pipeline.models.summary import render_summary, summarize
+
+
+def shapes(arch: str, input_hw=(94, 300), channels: int = 2) -> dict[str, list[int]]:
+    return {layer["name"]: layer["output_shape"] for layer in summarize(arch, input_hw, channels)["layers"]}
+
+
+def test_lsvo_shapes_kitti():
+    assert shapes("lsvo") == {
+        "conv1": [64, 47, 150], "conv2": [64, 47, 150], "conv3": [64, 12, 38], "conv4": [64, 12, 38],
+        "pool4": [64, 6, 19], "concat": [36480], "fc1": [1000], "fc2": [1000], "pose": [6],
+        "upconv1": [6, 47, 150], "upconv2": [2, 94, 300],
+    }
+
+
+def test_stvo_shapes_kitti():
+    assert shapes("stvo") == {
+        "conv1": [64, 46, 149], "pool1": [64, 11, 37], "conv2": [20, 9, 35], "pool2": [20, 4, 17],
+        "concat": [27408], "fc1": [1000], "pose": [6],
+    }
+
+
+def test_malaga_colour_shapes_follow_the_input():
+    ls = shapes("lsvo", (170, 224), 3)
+    assert ls["conv3"] == [64, 22, 28] and ls["pool4"] == [64, 11, 14]
+    assert ls["concat"] == [64 * 22 * 28 + 64 * 11 * 14] and ls["upconv2"] == [3, 170, 224]
+    st = shapes("stvo", (170, 224), 3)
+    # conv1 84x111 -> pool 21x27 -> conv2 19x25 -> pool 9x12
+    assert st["pool1"] == [64, 21, 27] and st["pool2"] == [20, 9, 12] and st["concat"] == [64 * 21 * 27 + 20 * 9 * 12]
+
+
+def test_parameter_counts():
+    lsvo = summarize("lsvo")
+    per_layer = {layer["name"]: layer["params"] for layer in lsvo["layers"]}
+    assert per_layer == {
+        "conv1": 2 * 64 * 49 + 64, "conv2": 64 * 64 * 25 + 64, "conv3": 64 * 64 * 9 + 64, "conv4": 64 * 64 * 9 + 64,
+        "pool4": 0, "concat": 0, "fc1": 36480 * 1000 + 1000, "fc2": 1000 * 1000 + 1000, "pose": 6006,
+        "upconv1": 64 * 6 * 9 + 6, "upconv2": 6 * 2 + 2,
+    }
+    assert lsvo["params"] == 37_674_138 == sum(per_layer.values())
+    assert sum(p.numel() for p in build_model("lsvo").parameters()) == 37_674_138
+    stvo = summarize("stvo")
+    assert stvo["params"] == 1216 + 11540 + 27408 * 1000 + 1000 + 6006 == 27_427_762
+    assert summarize("lsvo", channels=3)["params"] == 37_674_138 + 64 * 49 + 6 + 1  # conv1 and upconv2 grow
+
+
+@pytest.mark.parametrize("hw", [(94, 300), (93, 301), (95, 299), (96, 298), (97, 297), (170, 224), (40, 56)])
+def test_reconstruction_is_exactly_the_input_size(hw):
+    with torch.device("meta"):  # shapes only; real forward passes run in the tests below
+        pose, recon = build_model("lsvo", hw, 2)(torch.empty(2, 2, *hw))
+    assert pose.shape == (2, 6) and recon.shape == (2, 2, *hw)
+
+
+def test_quaternion_output_and_real_forward_matches_summary():
+    for arch in ("lsvo", "stvo"):
+        model = build_model(arch, (94, 300), 2, output_size=7)
+        with torch.no_grad():
+            pose, recon = model(torch.randn(1, 2, 94, 300))
+        assert pose.shape == (1, 7)
+        assert (recon is None) == (arch == "stvo")
+        assert summarize(arch, output_size=7)["layers"][-1 if arch == "stvo" else 8]["output_shape"] == [7]
+
+
+def test_decoder_only_writes_the_even_grid():
+    """upconv2 is 1x1 stride 2: odd rows/columns of the reconstruction hold only its bias."""
+    model = build_model("lsvo", (40, 56), 2)
+    with torch.no_grad():
+        _, recon = model(torch.randn(1, 2, 40, 56))
+    bias = model.upconv2.bias.view(1, 2, 1)
+    assert torch.equal(recon[:, :, 1::2, :].flatten(2), bias.expand(1, 2, 20 * 56))
+    assert torch.equal(recon[:, :, :, 1::2].flatten(2), bias.expand(1, 2, 40 * 28))
+
+
+def test_glorot_init_is_seeded():
+    torch.manual_seed(3)
+    a = build_model("stvo", (40, 56))
+    torch.manual_seed(3)
+    b = build_model("stvo", (40, 56))
+    assert all(torch.equal(p, q) for p, q in zip(a.state_dict().values(), b.state_dict().values()))
+    assert torch.count_nonzero(a.fc1[0].bias) == 0
+    limit = (6 / (1000 + a.fc1[0].in_features)) ** 0.5
+    assert a.fc1[0].weight.abs().max() <= limit
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="unknown architecture"):
+        build_model("resnet")
+    with pytest.raises(ValueError, match="too small for ST-VO"):
+        build_model("stvo", (20, 20))
+    with pytest.raises(ValueError, match="too small for LS-VO"):
+        build_model("lsvo", (8, 300))
+    with pytest.raises(ValueError, match="unknown input encoding"):
+        input_channels("hsv")
+
+
+def test_prepare_input_raw_scales_pixels():
+    flow = np.arange(2 * 2 * 3 * 4, dtype=np.float32).reshape(2, 2, 3, 4)
+    out = prepare_input(flow, "raw", 0.5)
+    assert out.dtype == np.float32 and out.shape == (2, 2, 3, 4)
+    np.testing.assert_array_equal(out, flow * 0.5)
+    assert input_channels("raw") == 2 and input_channels("color") == 3
+
+
+def test_prepare_input_colour_is_channels_first():
+    encode = pytest.importorskip("pipeline.flow.encode")
+    flow = np.zeros((2, 2, 6, 8), np.float32)
+    flow[0, 0] = 8.0  # rightward at a quarter of the saturation magnitude
+    out = prepare_input(flow, "color", flow_scale=123.0, color_max_norm=32.0)  # flow_scale unused
+    assert out.shape == (2, 3, 6, 8) and out.dtype == np.float32
+    np.testing.assert_array_equal(out, encode.flow_to_color_batch(flow, 32.0))
+    np.testing.assert_array_equal(out[1], 1.0)  # no motion is white
+    assert out[0].min() >= 0 and out[0].max() <= 1 and not np.allclose(out[0], 1.0)
+
+
+def test_render_summary_table():
+    text = render_summary(summarize("stvo"))
+    lines = text.splitlines()
+    assert lines[0] == "stvo"
+    assert lines[3].split() == ["input", "2", "x", "94", "x", "300"]
+    assert lines[-1] == "total parameters: 27,427,762"
+    assert any(line.split() == ["concat", "27408", "0"] for line in lines)
+    assert any(line.split() == ["fc1", "1000", "27,409,000"] for line in lines)

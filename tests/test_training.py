@@ -1,0 +1,292 @@
+"""Training and prediction on tiny flow stores written with plain zarr in the flow store layout:
+loader order, resume == uninterrupted (bit-exact on CPU), determinism, checkpoints, trajectories,
+bad input."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import zarr
+
+from pipeline.datasets.kitti import read_poses
+from pipeline.errors import InputError
+from pipeline.flowstore import open_flow_group
+from pipeline.geometry import pose_to_target, target_to_pose, trajectory_from_targets
+from pipeline.predict import Predictor, predict_targets, predict_to_file, predict_trajectory
+from pipeline.training import (
+    ChunkLoader, TrainConfig, batch_transform, load_checkpoint, open_sources, prefetch, split_chunks, train,
+)
+
+H, W = 40, 56  # the smallest round size both networks accept
+CHUNK = 4
+
+
+def write_store(path: Path, groups: dict[str, int], size: tuple[int, int] = (H, W), seed: int = 0) -> str:
+    """Groups of n pairs: flow u = 2 tz + noise, v = 10 a; pose_rel[:, 0] holds each pair's global index."""
+    rng = np.random.default_rng(seed)
+    root = zarr.open_group(str(path), mode="a", zarr_format=3)
+    offset = 0
+    for name, n in groups.items():
+        motion = rng.uniform(-1, 1, size=(n, 6)) * [0.1, 0.05, 1.0, 0.05, 0.02, 0.02]
+        motion[:, 0] = offset + np.arange(n)
+        flow = np.empty((n, 2, *size), np.float32)
+        flow[:, 0] = 2 * motion[:, 2, None, None] + rng.normal(0, 0.1, (n, *size))
+        flow[:, 1] = 10 * motion[:, 3, None, None]
+        group = root.create_group(name)
+        group.create_array("flow", data=flow.astype(np.float16), chunks=(CHUNK, 2, *size))
+        group.create_array("pairs", data=np.stack([np.arange(n), np.arange(1, n + 1)], axis=1).astype(np.int64))
+        group.create_array("pose_rel", data=motion)
+        group.attrs.update(complete=True, encoding="float16", scale=1.0, sequence=name.split("_")[0])
+        offset += n
+    return str(path)
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> str:
+    return write_store(tmp_path / "bf.zarr", {"00_d1": 14, "01_d1": 10})
+
+
+class Spy:
+    """A flow group that records its reads."""
+
+    def __init__(self, group):
+        self.group, self.reads = group, []
+
+    def __getattr__(self, name):
+        return getattr(self.group, name)
+
+    def read(self, start: int, stop: int):
+        self.reads.append((start, stop))
+        return self.group.read(start, stop)
+
+
+def loader_for(store: str, shuffle: bool = True, seed: int = 0, batch_size: int = 5, buffer_chunks: int = 2):
+    sources = [(store, "00_d1"), (store, "01_d1")]
+    groups = [Spy(g) for g in open_sources(sources)]
+    train_chunks, _ = split_chunks(groups, [name for _, name in sources])
+    transform = batch_transform("raw", 1.0, "euler")
+    loader = ChunkLoader(groups, train_chunks, batch_size, transform, shuffle=shuffle, seed=seed,
+                         buffer_chunks=buffer_chunks)
+    return loader, groups
+
+
+def indices(batches) -> list[list[int]]:
+    return [y[:, 0].round().int().tolist() for _, y in batches]
+
+
+def test_loader_every_sample_once_chunk_reads(store):
+    loader, groups = loader_for(store)
+    assert len(loader) == 5 and loader.samples == 24
+    batches = indices(loader.epoch(0))
+    assert [len(b) for b in batches] == [5, 5, 5, 5, 4]
+    assert sorted(i for b in batches for i in b) == list(range(24))
+    # whole stored chunks, each read exactly once
+    assert sorted(groups[0].reads) == [(0, 4), (4, 8), (8, 12), (12, 14)]
+    assert sorted(groups[1].reads) == [(0, 4), (4, 8), (8, 10)]
+    # the first window (two chunks, shuffled within) gives the first batch
+    first_two = loader.chunk_order(0)[:2]
+    window = {[0, 14][c.source] + i for c in first_two for i in range(c.start, c.stop)}
+    assert set(batches[0]) <= window
+
+
+def test_loader_deterministic_per_seed_and_differs_across_epochs(store):
+    a, b = loader_for(store, seed=5)[0], loader_for(store, seed=5)[0]
+    assert indices(a.epoch(3)) == indices(b.epoch(3))
+    assert indices(a.epoch(0)) != indices(a.epoch(1))
+    assert indices(a.epoch(0)) != indices(loader_for(store, seed=6)[0].epoch(0))
+    assert a.chunk_order(0) != a.chunk_order(1)
+
+
+def test_loader_without_shuffle_is_in_order(store):
+    loader, _ = loader_for(store, shuffle=False, batch_size=7)
+    assert [i for b in indices(loader.epoch(0)) for i in b] == list(range(24))
+
+
+def test_loader_values_are_the_stored_flow_scaled(store):
+    groups = open_sources([(store, "01_d1")])
+    loader = ChunkLoader(groups, split_chunks(groups, ["01_d1"])[0], 10, batch_transform("raw", 0.5, "quaternion"))
+    (x, y), = list(loader.epoch())
+    flow, pose_rel = open_flow_group(store, "01_d1").read(0, 10)
+    np.testing.assert_array_equal(x.numpy(), flow * 0.5)
+    np.testing.assert_allclose(y.numpy(), pose_to_target(target_to_pose(pose_rel), "quaternion"), rtol=1e-6)
+
+
+def test_prefetch_reraises_errors_and_stops():
+    def broken():
+        yield 1
+        raise OSError("disk gone")
+
+    items = prefetch(broken())
+    assert next(items) == 1
+    with pytest.raises(OSError, match="disk gone"):
+        next(items)
+    assert list(prefetch(iter(range(50)), depth=1)) == list(range(50))
+
+
+def test_validation_splits(store):
+    groups = open_sources([(store, "00_d1"), (store, "01_d1")])
+    train_chunks, val = split_chunks(groups, ["00_d1", "01_d1"], val_sequences=("01",))
+    assert {c.source for c in train_chunks} == {0} and len(val) == 3 and {c.source for c in val} == {1}
+    train_chunks, val = split_chunks(groups, ["00_d1", "01_d1"], val_fraction=0.25, seed=1)
+    assert len(val) == 2 and {c.source for c in val} == {0, 1} and len(train_chunks) == 5
+    assert split_chunks(groups, ["00_d1", "01_d1"], val_fraction=0.25, seed=1)[1] == val
+    with pytest.raises(InputError, match="no training data"):
+        split_chunks(groups, ["00_d1", "01_d1"], val_sequences=("00", "01"))
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_checkpoint(path)["model"]
+
+
+def without_seconds(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
+
+
+CONFIG = TrainConfig(arch="lsvo", epochs=2, batch_size=4, lr=1e-4, seed=0, val_sequences=("01",), buffer_chunks=2)
+
+
+def test_resume_equals_uninterrupted_and_is_deterministic(store, tmp_path):
+    sources = [(store, "00_d1"), (store, "01_d1")]
+    straight = train(sources, tmp_path / "a", CONFIG, num_threads=1)
+    first = train(sources, tmp_path / "c", dataclasses.replace(CONFIG, epochs=1), num_threads=1)
+    assert without_seconds(first) == without_seconds(straight[:1])  # same seed and data: same metrics
+    assert load_checkpoint(tmp_path / "c" / "model.pt")["epoch"] == 1
+    resumed = train(sources, tmp_path / "c", CONFIG, num_threads=1)
+    assert without_seconds(resumed) == without_seconds(straight)
+    a, c = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "c" / "model.pt")
+    assert a.keys() == c.keys() and all(torch.equal(a[k], c[k]) for k in a)
+    other = train(sources, tmp_path / "d", dataclasses.replace(CONFIG, seed=1, epochs=1), num_threads=1)
+    assert other[0]["train_loss"] != straight[0]["train_loss"]
+
+
+def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, monkeypatch):
+    sources = [(store, "00_d1")]
+    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=3)
+    straight = train(sources, tmp_path / "a", config, num_threads=1)
+    real = ChunkLoader.batches
+
+    def crash_in_epoch_2(self, epoch=0):
+        for k, batch in enumerate(real(self, epoch)):
+            if epoch == 1 and k == 2:
+                raise KeyboardInterrupt
+            yield batch
+
+    monkeypatch.setattr(ChunkLoader, "batches", crash_in_epoch_2)
+    with pytest.raises(KeyboardInterrupt):
+        train(sources, tmp_path / "b", config, num_threads=1)
+    assert load_checkpoint(tmp_path / "b" / "model.pt")["epoch"] == 1
+    assert not list((tmp_path / "b").glob("*partial*"))
+    monkeypatch.setattr(ChunkLoader, "batches", real)
+    resumed = train(sources, tmp_path / "b", config, num_threads=1)
+    assert without_seconds(resumed) == without_seconds(straight)
+    a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_log_csv_and_checkpoint_contents(store, tmp_path):
+    config = dataclasses.replace(CONFIG, epochs=3, rotation="quaternion", pose_loss="published", flow_scale=0.1)
+    history = train([(store, "00_d1"), (store, "01_d1")], tmp_path / "run", config, num_threads=1)
+    with open(tmp_path / "run" / "log.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert list(rows[0]) == ["epoch", "train_loss", "train_pose", "train_flow", "val_loss", "val_pose", "val_flow",
+                             "seconds"]
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+    assert [float(r["train_loss"]) for r in rows] == pytest.approx([h["train_loss"] for h in history])
+    assert history[-1]["train_loss"] < history[0]["train_loss"]  # it learns
+    for row in history:
+        assert row["train_loss"] == pytest.approx(row["train_pose"] + row["train_flow"])
+    state = load_checkpoint(tmp_path / "run" / "model.pt")
+    assert state["arch"] == "lsvo" and state["input_shape"] == [2, H, W] and state["output_size"] == 7
+    assert (state["encoding"], state["flow_scale"], state["rotation"], state["epoch"]) == ("raw", 0.1, "quaternion", 3)
+    assert state["config_hash"] == config.digest([(store, "00_d1"), (store, "01_d1")])
+    assert state["config_hash"] == dataclasses.replace(config, epochs=9).digest([(store, "00_d1"), (store, "01_d1")])
+    assert state["config_hash"] != dataclasses.replace(config, lr=1).digest([(store, "00_d1"), (store, "01_d1")])
+    assert {"optimizer", "scaler", "rng", "history"} <= state.keys()
+
+
+def test_changed_config_trains_afresh(store, tmp_path):
+    sources = [(store, "00_d1")]
+    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=1)
+    train(sources, tmp_path / "r", dataclasses.replace(config, lr=1e-2), num_threads=1)
+    fresh = train(sources, tmp_path / "r", config, num_threads=1)
+    assert without_seconds(fresh) == without_seconds(train(sources, tmp_path / "s", config, num_threads=1))
+
+
+@pytest.fixture
+def checkpoint(store, tmp_path) -> Path:
+    train([(store, "00_d1")], tmp_path / "m", dataclasses.replace(CONFIG, val_sequences=(), epochs=1), num_threads=1)
+    return tmp_path / "m" / "model.pt"
+
+
+def test_predict_trajectory_chains_the_predicted_motions(store, checkpoint, tmp_path):
+    targets = predict_targets(checkpoint, store, "01_d1", batch_size=3)
+    assert targets.shape == (10, 6) and targets.dtype == np.float64
+    predictor = Predictor.load(checkpoint)
+    flow, _ = open_flow_group(store, "01_d1").read(0, 10)
+    with torch.inference_mode():
+        x = torch.from_numpy(flow * np.float32(predictor.state["flow_scale"]))
+        direct = predictor.model(x)[0].double().numpy()
+    np.testing.assert_allclose(predictor.targets(store, "01_d1", batch_size=64), targets, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(targets, direct, rtol=1e-4, atol=1e-6)
+    poses = predict_trajectory(checkpoint, store, "01_d1")
+    assert poses.shape == (11, 4, 4)
+    np.testing.assert_array_equal(poses[0], np.eye(4))
+    np.testing.assert_allclose(poses, trajectory_from_targets(targets), atol=1e-12)
+    first = target_to_pose(np.array([1.0, 2.0, 3.0, 0.1, 0.2, 0.3]))
+    shifted = predict_trajectory(checkpoint, store, "01_d1", first_pose=first)
+    np.testing.assert_allclose(shifted, first @ poses, atol=1e-9)
+    out = predict_to_file(checkpoint, store, "01_d1", tmp_path / "pred" / "01_d1.txt", first_pose=first)
+    np.testing.assert_allclose(read_poses(tmp_path / "pred" / "01_d1.txt"), out, atol=1e-9)
+
+
+def test_predict_bad_input(store, checkpoint, tmp_path):
+    with pytest.raises(InputError, match="02_d1"):
+        predict_trajectory(checkpoint, store, "02_d1")
+    other = write_store(tmp_path / "big.zarr", {"00_d1": 4}, size=(48, 64))
+    with pytest.raises(InputError, match=r"48x64 \(HxW\).*expects 40x56"):
+        predict_trajectory(checkpoint, other, "00_d1")
+    with pytest.raises(InputError, match="a lsvo checkpoint, not stvo"):
+        predict_trajectory(checkpoint, store, "00_d1", arch="stvo")
+    text = tmp_path / "notes.txt"
+    text.write_text("not a checkpoint\n")
+    with pytest.raises(InputError, match="not a readable torch checkpoint"):
+        Predictor.load(text)
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "plain.pt")
+    with pytest.raises(InputError, match="not an LS-VO training checkpoint"):
+        Predictor.load(tmp_path / "plain.pt")
+    state = load_checkpoint(checkpoint)
+    state["arch"] = "stvo"
+    torch.save(state, tmp_path / "liar.pt")
+    with pytest.raises(InputError, match="do not fit a stvo network"):
+        Predictor.load(tmp_path / "liar.pt")
+    with pytest.raises(InputError, match="checkpoint not found"):
+        Predictor.load(tmp_path / "missing.pt")
+
+
+def test_training_bad_input(store, tmp_path):
+    with pytest.raises(InputError, match="no flow store groups"):
+        train([], tmp_path / "x", CONFIG)
+    mixed = write_store(tmp_path / "mixed.zarr", {"05_d1": 4}, size=(48, 64))
+    with pytest.raises(InputError, match="differs"):
+        train([(store, "00_d1"), (mixed, "05_d1")], tmp_path / "x", CONFIG)
+    group = zarr.open_group(store, mode="a")["01_d1"]
+    group["pose_rel"][0, 0] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        train([(store, "01_d1")], tmp_path / "x", CONFIG)
+    group.attrs["complete"] = False
+    with pytest.raises(InputError, match="not complete"):
+        train([(store, "01_d1")], tmp_path / "x", CONFIG)
+
+
+def test_colour_encoding_trains_and_predicts(store, tmp_path):
+    config = dataclasses.replace(CONFIG, arch="stvo", encoding="color", color_max_norm=4.0, val_sequences=(), epochs=1)
+    train([(store, "00_d1")], tmp_path / "colour", config, num_threads=1)
+    predictor = Predictor.load(tmp_path / "colour" / "model.pt")
+    assert predictor.state["input_shape"] == [3, H, W] and predictor.state["color_max_norm"] == 4.0
+    assert predictor.model.conv1[0].in_channels == 3 and "optimizer" not in predictor.state
+    assert predict_trajectory(tmp_path / "colour" / "model.pt", store, "01_d1").shape == (11, 4, 4)
