@@ -1,0 +1,140 @@
+"""Flow accuracy and speed: BF (both presets), DIS and Farneback at the pipeline's 300x94.
+
+Accuracy: end-point error against the real Middlebury stereo pair shipped with scikit-image
+(``skimage.data.stereo_motorcycle``: flow left -> right is minus the disparity, v = 0), and against
+the synthetic world's ground-truth flow when ``data/raw/synthetic`` exists.
+Speed: milliseconds per pair at batch sizes 1 and 16 (best of a few repeats: the machine is shared).
+
+Run from the project root: ``python -m benchmarks.bench_flow``; prints a table and writes
+``benchmarks/results/flow.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.flow import compute_flow
+from pipeline.io import atomic_path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "flow.json"
+SYNTHETIC = ROOT / "data" / "raw" / "synthetic"
+SIZE = (94, 300)  # (height, width) of the pipeline's flow
+CASES = {  # name -> (method, params)
+    "bf-pipeline": ("bf", {"preset": "pipeline"}),
+    "bf-opencv": ("bf", {"preset": "opencv"}),
+    "dis-medium": ("dis", {"preset": "medium"}),
+    "farneback": ("farneback", {}),
+}
+
+
+def motorcycle_pair(height: int = SIZE[0], width: int = SIZE[1]):
+    """The Middlebury motorcycle stereo pair resized to (height, width), with its true flow.
+
+    Returns first, second (1, H, W, 3) uint8 RGB, flow (2, H, W) float32 (u = -disparity * width / W0,
+    v = 0) and valid (H, W) bool: pixels whose whole footprint had a finite disparity.
+    """
+    from skimage.data import stereo_motorcycle
+
+    left, right, disparity = stereo_motorcycle()
+    known = np.isfinite(disparity)
+    coverage = cv2.resize(known.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA)
+    total = cv2.resize(np.where(known, disparity, 0).astype(np.float32), (width, height), interpolation=cv2.INTER_AREA)
+    valid = coverage > 0.999
+    u = np.where(valid, -total / np.maximum(coverage, 1e-6) * width / disparity.shape[1], 0.0)
+    flow = np.stack([u, np.zeros_like(u)]).astype(np.float32)
+    frames = [cv2.resize(x, (width, height), interpolation=cv2.INTER_AREA)[None] for x in (left, right)]
+    return frames[0], frames[1], flow, valid
+
+
+def endpoint_error(flow: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Mean end-point error (pixels) of (..., 2, H, W) flow over the valid pixels."""
+    err = np.sqrt(((np.asarray(flow) - truth) ** 2).sum(axis=-3))
+    return float(err[np.broadcast_to(valid, err.shape)].mean() if valid is not None else err.mean())
+
+
+def synthetic_pairs(pairs_per_sequence: int = 4):
+    """Consecutive-frame pairs spread over the synthetic world's test sequences, at SIZE, with their
+    true flow: (first, second (N, H, W, 3) uint8 RGB, flow (N, 2, H, W), valid (N, H, W)), or None
+    when ``data/raw/synthetic`` has none of them."""
+    from pipeline.datasets.kitti import TEST_SEQUENCES, available_sequences, open_sequence
+    from pipeline.datasets.synthetic import sequence_gt_flow
+
+    height, width = SIZE
+    found = [s for s in TEST_SEQUENCES if s in available_sequences(SYNTHETIC)]
+    if not found:
+        return None
+    firsts, seconds, flows, valids = [], [], [], []
+    for name in found:
+        paths = open_sequence(SYNTHETIC, name).image_paths
+        for i in np.linspace(0, len(paths) - 2, pairs_per_sequence).astype(int):
+            for frames, path in ((firsts, paths[i]), (seconds, paths[i + 1])):
+                image = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+                frames.append(cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA))
+            flow, valid = sequence_gt_flow(SYNTHETIC, name, int(i), int(i) + 1, width, height)
+            flows.append(flow)
+            valids.append(valid)
+    return np.stack(firsts), np.stack(seconds), np.stack(flows), np.stack(valids)
+
+
+def time_per_pair(method: str, params: dict, first: np.ndarray, second: np.ndarray, repeats: int = 3) -> float:
+    """Best-of-``repeats`` milliseconds per pair of one compute_flow call on the whole batch."""
+    compute_flow(first[:1], second[:1], method, **params)  # warm-up: JIT compile, caches
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        compute_flow(first, second, method, batch_size=len(first), **params)
+        best = min(best, time.perf_counter() - start)
+    return 1e3 * best / len(first)
+
+
+def run(batch_sizes: tuple[int, ...] = (1, 16)) -> dict:
+    first, second, truth, valid = motorcycle_pair()
+    results = {"size": list(SIZE), "machine": _machine(), "cases": {}}
+    synthetic = synthetic_pairs()
+    for name, (method, params) in CASES.items():
+        row = {"method": method, "params": params}
+        row["motorcycle_epe"] = endpoint_error(compute_flow(first, second, method, **params)[0], truth, valid)
+        if synthetic is not None:
+            a, b, flows, masks = synthetic
+            row["synthetic_epe"] = endpoint_error(compute_flow(a, b, method, **params), flows, masks)
+        for size in batch_sizes:
+            row[f"ms_per_pair_b{size}"] = time_per_pair(method, params, np.repeat(first, size, 0),
+                                                        np.repeat(second, size, 0))
+        results["cases"][name] = row
+    return results
+
+
+def _machine() -> dict:
+    import torch
+
+    return {"cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(), "platform": platform.platform(),
+            "load_average": list(os.getloadavg()), "cuda": torch.cuda.is_available()}
+
+
+def print_table(results: dict) -> None:
+    cases = results["cases"]
+    columns = [c for c in next(iter(cases.values())) if c not in ("method", "params")]
+    print(f"{'case':<13}" + "".join(f"{c:>20}" for c in columns))
+    for name, row in cases.items():
+        print(f"{name:<13}" + "".join(f"{row[c]:>20.2f}" for c in columns))
+    print(f"machine: {results['machine']}")
+
+
+def main() -> None:
+    results = run()
+    print_table(results)
+    with atomic_path(RESULTS) as tmp:
+        tmp.write_text(json.dumps(results, indent=2))
+    print(f"wrote {RESULTS.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()

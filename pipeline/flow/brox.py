@@ -1,0 +1,524 @@
+"""Brox et al. (2004) variational optical flow, as OpenCV's CUDA ``BroxOpticalFlow`` computes it.
+
+OpenCV's CPU wheels lack the CUDA class, so this is a batched PyTorch re-implementation of its model
+and solver (NCV ``NCVBroxOpticalFlow.cu``), which differ from the paper's text:
+
+- grey 0..1 input, optional pre-smoothing (none in OpenCV); a pyramid made by box-filter
+  (area) downsampling of the previous level, sides ``ceil(size * scale**k)``, until a side is
+  <= ``min_size``; one warp per level: I1 and its derivatives are sampled bilinearly at
+  (x + u, y + v) with mirrored borders;
+- derivatives with the 5-tap kernel [1, -8, 0, 8, -1] / 12 of the unwarped images;
+- one robust function sqrt(s^2 + eps) over brightness plus gamma times gradient constancy,
+  linearised in the increment (du, dv) and lagged for ``inner_iterations`` fixed-point steps;
+  smoothness weights on neighbour links, zero-flux borders; red-black SOR (``omega``);
+- flow starts at zero on the coarsest level; going finer it is resized bicubically and
+  multiplied by 1 / scale.
+
+Two solvers for the per-level linear systems give the same flow: a pure-torch one (red-black SOR
+as two masked updates per sweep; used on CUDA) and a numba kernel fused over whole sweeps (the
+fast CPU path). Everything else (pyramid, derivatives, warp, prolongation) is shared torch code.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import os
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+BACKENDS = ("auto", "torch", "numba")
+
+
+@dataclass(frozen=True)
+class BroxParams:
+    """Model and solver settings; the defaults are OpenCV's (``cv::cuda::BroxOpticalFlow``)."""
+
+    alpha: float = 0.197  # smoothness weight
+    gamma: float = 50.0  # gradient-constancy weight
+    scale_factor: float = 0.8  # pyramid side ratio between levels
+    inner_iterations: int = 5  # lagged-nonlinearity fixed-point steps per level
+    solver_iterations: int = 10  # red-black SOR sweeps per inner step
+    omega: float = 1.99  # SOR relaxation
+    eps: float = 1e-6  # robust function sqrt(s^2 + eps)
+    min_size: int = 15  # add levels while both sides of the last one are > min_size
+    max_levels: int = 150  # OpenCV's outer_iterations: a cap on the number of levels
+    derivative_kernel: tuple[float, ...] = (1 / 12, -8 / 12, 0.0, 8 / 12, -1 / 12)
+    presmooth_sigma: float = 0.0  # Gaussian pre-smoothing of the inputs (OpenCV: none)
+
+    def __post_init__(self) -> None:
+        if not (self.alpha > 0 and self.gamma >= 0 and 0 < self.scale_factor < 1):
+            raise ValueError(f"BroxParams: need alpha > 0, gamma >= 0, 0 < scale_factor < 1: {self}")
+        if min(self.inner_iterations, self.solver_iterations, self.max_levels) < 1:
+            raise ValueError(f"BroxParams: iteration counts and max_levels must be >= 1: {self}")
+        if len(self.derivative_kernel) % 2 != 1:
+            raise ValueError("BroxParams: derivative_kernel must have odd length")
+
+
+OPENCV_PRESET = BroxParams()
+"""OpenCV's values: the reference the paper's numbers were made with."""
+
+PIPELINE_PRESET = BroxParams(scale_factor=0.93, omega=1.9, inner_iterations=3, solver_iterations=5)
+"""The pipeline's defaults, chosen by measurement (benchmarks/bench_flow.py, motorcycle pair at 300x94):
+a finer pyramid (0.93: 27 levels at 300x94) with fewer steps per level does about as many SOR updates as
+OpenCV's preset (the per-level work of 27 levels makes it about 1.7x slower) and lowers the EPE
+from 7.3 to 1.7 px. omega 1.9 instead of 1.99: with 1.99 the
+result is chaotic in float rounding (1e-6 noise on the input moves the flow by 0.36 px on average),
+so CPU and GPU runs would differ; at 1.9 the same noise moves it by 1e-4 px."""
+
+
+PRESETS = {"pipeline": PIPELINE_PRESET, "opencv": OPENCV_PRESET}
+
+
+def brox_params(preset: str | BroxParams = "pipeline", **overrides) -> BroxParams:
+    """A preset (name in PRESETS, or a BroxParams) with some fields replaced: ``brox_params("opencv", alpha=0.3)``."""
+    base = PRESETS.get(preset) if isinstance(preset, str) else preset
+    if not isinstance(base, BroxParams):
+        raise ValueError(f"unknown Brox preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    fields = {f.name for f in dataclasses.fields(BroxParams)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown Brox parameters {unknown}; known: {sorted(fields)}")
+    if "derivative_kernel" in overrides:
+        overrides["derivative_kernel"] = tuple(float(x) for x in overrides["derivative_kernel"])
+    return dataclasses.replace(base, **overrides)
+
+
+def pyramid_sizes(height: int, width: int, params: BroxParams) -> list[tuple[int, int]]:
+    """(h, w) of each level, finest first, exactly as OpenCV sizes them (300x94: 10 levels)."""
+    sizes = [(height, width)]
+    factor = np.float32(params.scale_factor)  # float32 like OpenCV: 300 * 0.8**2 -> 192, not 193
+    scale = factor
+    while min(sizes[-1]) > params.min_size and len(sizes) < params.max_levels:
+        sizes.append((math.ceil(np.float32(height) * scale), math.ceil(np.float32(width) * scale)))
+        scale = np.float32(scale * factor)
+    return sizes
+
+
+def _area_matrix(n_out: int, n_in: int, factor: float) -> np.ndarray:
+    """(n_out, n_in) box-filter weights: output k averages the input span [k, k+1) / factor."""
+    edges = np.arange(n_out + 1) / factor
+    lo, hi = np.minimum(edges[:-1, None], n_in - 1), edges[1:, None]  # a span past the end: last pixel
+    cells = np.arange(n_in)[None, :]
+    overlap = np.clip(np.minimum(hi, cells + 1) - np.maximum(lo, cells), 0.0, None)
+    return (overlap / overlap.sum(axis=1, keepdims=True)).astype(np.float32)
+
+
+def _downsample(images: torch.Tensor, size: tuple[int, int], factor: float) -> torch.Tensor:
+    """Box-filter (area) resize (B, H, W) -> (B, h, w) with the side ratio ``factor``."""
+    rows = torch.from_numpy(_area_matrix(size[0], images.shape[1], factor)).to(images.device)
+    cols = torch.from_numpy(_area_matrix(size[1], images.shape[2], factor)).to(images.device)
+    return rows @ images @ cols.T
+
+
+def _symmetric_pad(x: torch.Tensor, pad: int, dim: int) -> torch.Tensor:
+    """Pad (edge pixel repeated: "cba|abc|cba") along ``dim`` by ``pad``."""
+    n = x.shape[dim]
+    index = torch.arange(-pad, n + pad, device=x.device)
+    index = torch.where(index < 0, -index - 1, index)
+    index = torch.where(index >= n, 2 * n - 1 - index, index).clamp(0, n - 1)
+    return x.index_select(dim, index)
+
+
+def _filter(x: torch.Tensor, kernel: torch.Tensor, dim: int) -> torch.Tensor:
+    """Correlate (B, H, W) with a 1-D odd kernel along ``dim`` (2 = x, 1 = y), mirrored borders."""
+    padded = _symmetric_pad(x, kernel.numel() // 2, dim).unsqueeze(1)
+    weight = kernel.view(1, 1, 1, -1) if dim == 2 else kernel.view(1, 1, -1, 1)
+    return F.conv2d(padded, weight).squeeze(1)
+
+
+def _presmooth(images: torch.Tensor, sigma: float) -> torch.Tensor:
+    radius = max(1, math.ceil(3 * sigma))
+    taps = torch.arange(-radius, radius + 1, dtype=images.dtype, device=images.device)
+    kernel = torch.exp(-0.5 * (taps / sigma) ** 2)
+    kernel = kernel / kernel.sum()
+    return _filter(_filter(images, kernel, 2), kernel, 1)
+
+
+def _warp(stack: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Sample (B, C, H, W) bilinearly at (x + u, y + v), mirrored borders (a CUDA mirror texture)."""
+    _, _, h, w = stack.shape
+    ys, xs = torch.meshgrid(
+        torch.arange(h, dtype=u.dtype, device=u.device),
+        torch.arange(w, dtype=u.dtype, device=u.device),
+        indexing="ij",
+    )
+    grid = torch.stack(((2 * (xs + u) + 1) / w - 1, (2 * (ys + v) + 1) / h - 1), dim=-1)
+    return F.grid_sample(stack, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
+
+
+def _level_terms(i0: torch.Tensor, i1: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
+                 kernel: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Warped data-term images of one level, each (B, H, W): Iz, Ix, Iy, Ixx, Ixy, Iyy, Ixz, Iyz."""
+    ix0, iy0 = _filter(i0, kernel, 2), _filter(i0, kernel, 1)
+    ix, iy = _filter(i1, kernel, 2), _filter(i1, kernel, 1)
+    stack = torch.stack((i1, ix, iy, _filter(ix, kernel, 2), _filter(iy, kernel, 2), _filter(iy, kernel, 1)), 1)
+    w1, wx, wy, wxx, wxy, wyy = _warp(stack, u, v).unbind(1)
+    return w1 - i0, wx, wy, wxx, wxy, wyy, wx - ix0, wy - iy0
+
+
+# --- pure-torch solver -------------------------------------------------------------------------
+
+
+def _shifts(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Edge-clamped neighbours of (B, H, W): values at (j, i-1), (j, i+1), (j-1, i), (j+1, i)."""
+    p = F.pad(x.unsqueeze(1), (1, 1, 1, 1), mode="replicate").squeeze(1)
+    return p[:, 1:-1, :-2], p[:, 1:-1, 2:], p[:, :-2, 1:-1], p[:, 2:, 1:-1]
+
+
+def _linear_system(terms, u, v, du, dv, p: BroxParams):
+    """Coefficients of the linearised Euler-Lagrange equations for (du, dv) at fixed weights.
+
+    Returns (wl, wr, wu, wd, inv_u, inv_v, nd, bu, bv): the four link weights of each pixel, the
+    inverse diagonals, the du-dv coupling and the right-hand sides (neighbour terms of u, v folded in).
+    """
+    iz, ix, iy, ixx, ixy, iyy, ixz, iyz = terms
+    q0 = iz + ix * du + iy * dv
+    q1 = ixz + ixx * du + ixy * dv
+    q2 = iyz + ixy * du + iyy * dv
+    data = 0.5 / (p.alpha * torch.sqrt(q0 * q0 + p.gamma * (q1 * q1 + q2 * q2) + p.eps))
+    nd = data * (ix * iy + p.gamma * ixy * (ixx + iyy))
+    nu = data * (ix * iz + p.gamma * (ixx * ixz + ixy * iyz))
+    nv = data * (iy * iz + p.gamma * (iyy * iyz + ixy * ixz))
+    den_u = data * (ix * ix + p.gamma * (ixy * ixy + ixx * ixx))
+    den_v = data * (iy * iy + p.gamma * (ixy * ixy + iyy * iyy))
+
+    # link (i-1, j)-(i, j) in wl, (i, j-1)-(i, j) in wu; central differences across a link are
+    # averaged over its two ends; borders are mirrored (= replicated by one pixel)
+    pu = F.pad(torch.stack((u + du, v + dv), 1), (1, 1, 1, 1), mode="replicate")
+    c, left, right = pu[..., 1:-1, 1:-1], pu[..., 1:-1, :-2], pu[..., 1:-1, 2:]
+    up, down, up_left, down_left, up_right = pu[..., :-2, 1:-1], pu[..., 2:, 1:-1], pu[..., :-2, :-2], pu[..., 2:, :-2], pu[..., :-2, 2:]
+    along_x = c - left
+    across_x = 0.25 * (down + down_left - up - up_left)
+    wl = 0.5 / torch.sqrt((along_x ** 2 + across_x ** 2).sum(1) + p.eps)
+    along_y = c - up
+    across_y = 0.25 * (right + up_right - left - up_left)
+    wu = 0.5 / torch.sqrt((along_y ** 2 + across_y ** 2).sum(1) + p.eps)
+    wl[..., :, 0] = 0.0
+    wu[..., 0, :] = 0.0
+    wr = F.pad(wl[..., :, 1:], (0, 1))
+    wd = F.pad(wu[..., 1:, :], (0, 0, 0, 1))
+
+    total = wl + wr + wu + wd
+    inv_u = 1.0 / (den_u + total)
+    inv_v = 1.0 / (den_v + total)
+    bu = _neighbours(u, wl, wr, wu, wd) - total * u - nu
+    bv = _neighbours(v, wl, wr, wu, wd) - total * v - nv
+    return wl, wr, wu, wd, inv_u, inv_v, nd, bu, bv
+
+
+def _neighbours(x, wl, wr, wu, wd):
+    """Weighted sum of the four neighbours of each pixel."""
+    left, right, up, down = _shifts(x)
+    return wl * left + wr * right + wu * up + wd * down
+
+
+def _level_torch(i0, i1, u, v, kernel, p: BroxParams):
+    """Increment (du, dv) of one level: lagged nonlinearity around red-black SOR, vectorised."""
+    terms = _level_terms(i0, i1, u, v, kernel)
+    h, w = u.shape[-2:]
+    ys, xs = torch.meshgrid(torch.arange(h, device=u.device), torch.arange(w, device=u.device), indexing="ij")
+    colours = [(ys + xs) % 2 == c for c in (0, 1)]
+    du, dv = torch.zeros_like(u), torch.zeros_like(v)
+    for _ in range(p.inner_iterations):
+        wl, wr, wu, wd, inv_u, inv_v, nd, bu, bv = _linear_system(terms, u, v, du, dv, p)
+        for _ in range(p.solver_iterations):
+            for mask in colours:
+                new_du = (1 - p.omega) * du + p.omega * inv_u * (_neighbours(du, wl, wr, wu, wd) + bu - nd * dv)
+                du = torch.where(mask, new_du, du)
+                new_dv = (1 - p.omega) * dv + p.omega * inv_v * (_neighbours(dv, wl, wr, wu, wd) + bv - nd * du)
+                dv = torch.where(mask, new_dv, dv)
+    return du, dv
+
+
+# --- numba level kernel (fast CPU path) --------------------------------------------------------
+# The same steps as the torch path, fused per pair. The SOR runs on a checkerboard-packed layout:
+# colour c = (i + j) % 2 of pixel (j, i) lives at [c, j + 1, i // 2 + 1] of zero-padded arrays, so
+# each half-sweep is a contiguous, branch-free loop that LLVM vectorises.
+
+_jit = numba.njit(cache=True, fastmath=True, error_model="numpy", nogil=True)
+
+
+@_jit
+def _mirror(n, size):  # pragma: no cover - compiled
+    """Index n folded into 0..size-1 with the edge pixel repeated ("cba|abc|cba")."""
+    n = -n - 1 if n < 0 else n
+    n = 2 * size - 1 - n if n >= size else n
+    return min(max(n, 0), size - 1)
+
+
+@_jit
+def _pad(img, r):  # pragma: no cover - compiled
+    h, w = img.shape
+    out = np.empty((h + 2 * r, w + 2 * r), np.float32)
+    for j in range(h + 2 * r):
+        sj = _mirror(j - r, h)
+        for i in range(w + 2 * r):
+            out[j, i] = img[sj, _mirror(i - r, w)]
+    return out
+
+
+@_jit
+def _correlate(img, kernel, along_x):  # pragma: no cover - compiled
+    """1-D correlation of (H, W) with an odd kernel along x or y, mirrored borders."""
+    h, w = img.shape
+    r = kernel.size // 2
+    padded = _pad(img, r)
+    out = np.zeros((h, w), np.float32)
+    for t in range(kernel.size):
+        c = kernel[t]
+        for j in range(h):
+            jj = j + r if along_x else j + t
+            ii = t if along_x else r
+            for i in range(w):
+                out[j, i] += c * padded[jj, i + ii]
+    return out
+
+
+@_jit
+def _reflect_coordinate(x, size):  # pragma: no cover - compiled
+    """grid_sample's "reflection" padding (align_corners=False): fold about -0.5 and size - 0.5, clip."""
+    if 0 <= x <= size - 1:
+        return x
+    m = abs(x + np.float32(0.5))
+    flips = np.floor(m / size)
+    extra = m - flips * size
+    x = (extra if flips % 2 == 0 else size - extra) - np.float32(0.5)
+    return min(max(x, np.float32(0.0)), np.float32(size - 1))
+
+
+@_jit
+def _pack(natural, packed):  # pragma: no cover - compiled
+    """Scatter (H, W) into the checkerboard-packed layout (2, H + 2, ceil(W / 2) + 2)."""
+    h, w = natural.shape
+    for c in range(2):
+        for j in range(h):
+            p = (j + c) % 2
+            for k in range((w - p + 1) // 2):
+                packed[c, j + 1, k + 1] = natural[j, 2 * k + p]
+
+
+@_jit
+def _unpack(packed, natural):  # pragma: no cover - compiled
+    h, w = natural.shape
+    for c in range(2):
+        for j in range(h):
+            p = (j + c) % 2
+            for k in range((w - p + 1) // 2):
+                natural[j, 2 * k + p] = packed[c, j + 1, k + 1]
+
+
+@_jit
+def _replicate_pad(img):  # pragma: no cover - compiled
+    h, w = img.shape
+    out = np.empty((h + 2, w + 2), np.float32)
+    out[1:-1, 1:-1] = img
+    out[0, 1:-1], out[-1, 1:-1] = img[0], img[-1]
+    out[:, 0], out[:, -1] = out[:, 1], out[:, -2]
+    return out
+
+
+@_jit
+def _warp_terms(i0, i1, u, v, kernel):  # pragma: no cover - compiled
+    """(8, H, W): Iz, Ix, Iy, Ixx, Ixy, Iyy, Ixz, Iyz with I1's images sampled at (x + u, y + v)."""
+    h, w = u.shape
+    one = np.float32(1.0)
+    ix0, iy0 = _correlate(i0, kernel, True), _correlate(i0, kernel, False)
+    ix1, iy1 = _correlate(i1, kernel, True), _correlate(i1, kernel, False)
+    sources = (i1, ix1, iy1, _correlate(ix1, kernel, True), _correlate(iy1, kernel, True),
+               _correlate(iy1, kernel, False))
+    out = np.empty((8, h, w), np.float32)
+    for j in range(h):
+        for i in range(w):
+            x = _reflect_coordinate(i + u[j, i], w)
+            y = _reflect_coordinate(j + v[j, i], h)
+            xa, ya = int(x), int(y)
+            xb, yb = min(xa + 1, w - 1), min(ya + 1, h - 1)
+            fx, fy = x - xa, y - ya
+            w00, w01 = (one - fy) * (one - fx), (one - fy) * fx
+            w10, w11 = fy * (one - fx), fy * fx
+            for t in range(6):
+                s = sources[t]
+                out[t, j, i] = w00 * s[ya, xa] + w01 * s[ya, xb] + w10 * s[yb, xa] + w11 * s[yb, xb]
+    for j in range(h):
+        for i in range(w):
+            out[0, j, i] -= i0[j, i]
+            out[6, j, i] = out[1, j, i] - ix0[j, i]
+            out[7, j, i] = out[2, j, i] - iy0[j, i]
+    return out
+
+
+@_jit
+def _level_one(i0, i1, u, v, kernel, alpha, gamma, eps, omega, n_inner, n_solver, du, dv):  # pragma: no cover
+    """Increment (du, dv) (written in place, (H, W)) of one level for one pair."""
+    h, w = u.shape
+    f32 = np.float32
+    alpha, gamma, eps, omega = f32(alpha), f32(gamma), f32(eps), f32(omega)
+    half, quarter, one = f32(0.5), f32(0.25), f32(1.0)
+    iz, ix, iy, ixx, ixy, iyy, ixz, iyz = _warp_terms(i0, i1, u, v, kernel)
+    up, vp = _replicate_pad(u), _replicate_pad(v)
+    fu, fv = up.copy(), vp.copy()
+    sx, sy = np.zeros((h, w + 1), np.float32), np.zeros((h + 1, w), np.float32)
+    nd, inv_u, inv_v = np.empty((h, w), np.float32), np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+    bu, bv = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+    shape = (2, h + 2, (w + 1) // 2 + 2)
+    pdu, pdv, pnd = np.zeros(shape, np.float32), np.zeros(shape, np.float32), np.zeros(shape, np.float32)
+    pinv_u, pinv_v = np.zeros(shape, np.float32), np.zeros(shape, np.float32)
+    pbu, pbv = np.zeros(shape, np.float32), np.zeros(shape, np.float32)
+    pwl, pwr, pwu, pwd = (np.zeros(shape, np.float32), np.zeros(shape, np.float32),
+                          np.zeros(shape, np.float32), np.zeros(shape, np.float32))
+    du[:], dv[:] = 0.0, 0.0
+    for _ in range(n_inner):
+        if _ > 0:
+            fu, fv = _replicate_pad(u + du), _replicate_pad(v + dv)
+        # smoothness weights of the links (j, i-1)-(j, i) in sx[j, i] and (j-1, i)-(j, i) in sy[j, i]
+        for j in range(h):
+            for i in range(1, w):
+                ux = fu[j + 1, i + 1] - fu[j + 1, i]
+                vx = fv[j + 1, i + 1] - fv[j + 1, i]
+                uy = quarter * (fu[j + 2, i + 1] + fu[j + 2, i] - fu[j, i + 1] - fu[j, i])
+                vy = quarter * (fv[j + 2, i + 1] + fv[j + 2, i] - fv[j, i + 1] - fv[j, i])
+                sx[j, i] = half / np.sqrt(ux * ux + vx * vx + uy * uy + vy * vy + eps)
+        for j in range(1, h):
+            for i in range(w):
+                uy = fu[j + 1, i + 1] - fu[j, i + 1]
+                vy = fv[j + 1, i + 1] - fv[j, i + 1]
+                ux = quarter * (fu[j + 1, i + 2] + fu[j, i + 2] - fu[j + 1, i] - fu[j, i])
+                vx = quarter * (fv[j + 1, i + 2] + fv[j, i + 2] - fv[j + 1, i] - fv[j, i])
+                sy[j, i] = half / np.sqrt(ux * ux + vx * vx + uy * uy + vy * vy + eps)
+        # data term (lagged in du, dv), diagonals, coupling and right-hand sides
+        for j in range(h):
+            for i in range(w):
+                a, b = du[j, i], dv[j, i]
+                gx, gy, gxx, gxy, gyy = ix[j, i], iy[j, i], ixx[j, i], ixy[j, i], iyy[j, i]
+                gz, gxz, gyz = iz[j, i], ixz[j, i], iyz[j, i]
+                q0 = gz + gx * a + gy * b
+                q1 = gxz + gxx * a + gxy * b
+                q2 = gyz + gxy * a + gyy * b
+                d = half / (alpha * np.sqrt(q0 * q0 + gamma * (q1 * q1 + q2 * q2) + eps))
+                sl, sr, su, sd = sx[j, i], sx[j, i + 1], sy[j, i], sy[j + 1, i]
+                total = sl + sr + su + sd
+                nd[j, i] = d * (gx * gy + gamma * gxy * (gxx + gyy))
+                inv_u[j, i] = one / (d * (gx * gx + gamma * (gxy * gxy + gxx * gxx)) + total)
+                inv_v[j, i] = one / (d * (gy * gy + gamma * (gxy * gxy + gyy * gyy)) + total)
+                bu[j, i] = (sl * up[j + 1, i] + sr * up[j + 1, i + 2] + su * up[j, i + 1] + sd * up[j + 2, i + 1]
+                            - total * up[j + 1, i + 1] - d * (gx * gz + gamma * (gxx * gxz + gxy * gyz)))
+                bv[j, i] = (sl * vp[j + 1, i] + sr * vp[j + 1, i + 2] + su * vp[j, i + 1] + sd * vp[j + 2, i + 1]
+                            - total * vp[j + 1, i + 1] - d * (gy * gz + gamma * (gyy * gyz + gxy * gxz)))
+        for natural, packed in ((nd, pnd), (inv_u, pinv_u), (inv_v, pinv_v), (bu, pbu), (bv, pbv),
+                                (du, pdu), (dv, pdv)):
+            _pack(natural, packed)
+        _pack(sx[:, :w], pwl)
+        _pack(sx[:, 1:], pwr)
+        _pack(sy[:h], pwu)
+        _pack(sy[1:], pwd)
+        # red-black SOR: colour c's left/right neighbours sit at packed columns k - 1 + p and k + p
+        for _ in range(n_solver):
+            for c in range(2):
+                o = 1 - c
+                for r in range(1, h + 1):
+                    p = (r - 1 + c) % 2
+                    for k in range(1, (w - p + 1) // 2 + 1):
+                        a = (one - omega) * pdu[c, r, k] + omega * pinv_u[c, r, k] * (
+                            pwl[c, r, k] * pdu[o, r, k - 1 + p] + pwr[c, r, k] * pdu[o, r, k + p]
+                            + pwu[c, r, k] * pdu[o, r - 1, k] + pwd[c, r, k] * pdu[o, r + 1, k]
+                            + pbu[c, r, k] - pnd[c, r, k] * pdv[c, r, k])
+                        pdu[c, r, k] = a
+                        pdv[c, r, k] = (one - omega) * pdv[c, r, k] + omega * pinv_v[c, r, k] * (
+                            pwl[c, r, k] * pdv[o, r, k - 1 + p] + pwr[c, r, k] * pdv[o, r, k + p]
+                            + pwu[c, r, k] * pdv[o, r - 1, k] + pwd[c, r, k] * pdv[o, r + 1, k]
+                            + pbv[c, r, k] - pnd[c, r, k] * a)
+        _unpack(pdu, du)
+        _unpack(pdv, dv)
+
+
+def _level_numba(i0, i1, u, v, kernel, p: BroxParams):
+    """One level for a batch: pairs run on a thread pool (the kernel releases the GIL). Python threads
+    rather than numba's parallel loop: its OpenMP layer spins idle threads, which doubles the CPU time
+    on a shared machine."""
+    i0, i1, u, v, kernel = (t.contiguous().numpy() for t in (i0, i1, u, v, kernel))
+    du, dv = np.empty_like(u), np.empty_like(v)
+
+    def one(b: int) -> None:
+        _level_one(i0[b], i1[b], u[b], v[b], kernel, p.alpha, p.gamma, p.eps, p.omega,
+                   p.inner_iterations, p.solver_iterations, du[b], dv[b])
+
+    if len(u) == 1:
+        one(0)
+    else:
+        with ThreadPoolExecutor(min(len(u), os.cpu_count() or 1)) as pool:
+            list(pool.map(one, range(len(u))))
+    return torch.from_numpy(du), torch.from_numpy(dv)
+
+
+# --- driver ------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _single_torch_thread(device: torch.device) -> Iterator[None]:
+    """Run CPU torch ops on one thread: they are many and tiny, and torch's fork-join per op made the
+    torch path 40x slower on a shared 2-core machine (12 s instead of 0.3 s for a 48x96 pair). Batch
+    parallelism comes from the numba kernel's threads instead."""
+    if device.type != "cpu":
+        yield
+        return
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def brox_flow(first: torch.Tensor, second: torch.Tensor, params: BroxParams = PIPELINE_PRESET,
+              backend: str = "auto") -> torch.Tensor:
+    """Dense flow from ``first`` to ``second``.
+
+    first, second: (B, H, W) float grey images in 0..1 on any device.
+    Returns (B, 2, H, W) float32 flow in pixels (u then v) on the inputs' device.
+    backend: "torch" (vectorised red-black SOR), "numba" (fused CPU kernel, CPU tensors only) or
+    "auto" (numba on CPU, torch elsewhere).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown Brox backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if first.shape != second.shape or first.dim() != 3:
+        raise ValueError(f"brox_flow needs two (B, H, W) batches of one shape, got {tuple(first.shape)} "
+                         f"and {tuple(second.shape)}")
+    if backend == "auto":
+        backend = "numba" if first.device.type == "cpu" else "torch"
+    if backend == "numba" and first.device.type != "cpu":
+        raise ValueError("the numba Brox backend runs on CPU tensors only")
+    solve = _level_numba if backend == "numba" else _level_torch
+    with _single_torch_thread(first.device), torch.no_grad():
+        return _pyramid_flow(first, second, params, solve)
+
+
+def _pyramid_flow(first, second, params: BroxParams, solve) -> torch.Tensor:
+    """Coarse-to-fine driver shared by both backends; ``solve`` gives one level's (du, dv)."""
+    i0, i1 = first.float(), second.float()
+    if params.presmooth_sigma > 0:
+        i0, i1 = _presmooth(i0, params.presmooth_sigma), _presmooth(i1, params.presmooth_sigma)
+    sizes = pyramid_sizes(i0.shape[1], i0.shape[2], params)
+    pyramid = [(i0, i1)]
+    for size in sizes[1:]:
+        pyramid.append(tuple(_downsample(x, size, params.scale_factor) for x in pyramid[-1]))
+    kernel = torch.tensor(params.derivative_kernel, dtype=torch.float32, device=i0.device)
+
+    u = torch.zeros_like(pyramid[-1][0])
+    v = torch.zeros_like(u)
+    for level in range(len(sizes) - 1, -1, -1):
+        a, b = pyramid[level]
+        du, dv = solve(a, b, u, v, kernel, params)
+        u, v = u + du.to(u.device), v + dv.to(v.device)
+        if level:
+            flow = F.interpolate(torch.stack((u, v), 1), size=sizes[level - 1], mode="bicubic",
+                                 align_corners=False) / params.scale_factor
+            u, v = flow[:, 0].contiguous(), flow[:, 1].contiguous()
+    return torch.stack((u, v), 1)

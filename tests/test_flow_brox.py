@@ -1,0 +1,207 @@
+"""Brox flow (pipeline.flow.brox) and the compute_flow entry point: accuracy against known motion,
+backend agreement, batching, input validation."""
+
+import numpy as np
+import pytest
+import torch
+
+import pipeline.flow as flow_pkg
+from pipeline.errors import InputError
+from pipeline.flow import METHODS, compute_flow
+from pipeline.flow.brox import (
+    OPENCV_PRESET,
+    PIPELINE_PRESET,
+    BroxParams,
+    _level_numba,
+    _level_torch,
+    brox_flow,
+    brox_params,
+    pyramid_sizes,
+)
+
+H, W = 48, 96
+
+
+def texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """A smooth analytic texture in 0..1, so that warped images are exact."""
+    rng = np.random.default_rng(3)
+    out = np.zeros_like(x, dtype=np.float64)
+    for _ in range(12):
+        fx, fy = rng.uniform(-0.6, 0.6, 2)
+        out += np.cos(fx * x + fy * y + rng.uniform(0, 2 * np.pi)) / 12
+    return 0.5 + 0.45 * out / np.abs(out).max()
+
+
+def warped_pair(flow_at) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """first = T(x), second = T(g^-1(x)) where g(x) = x + flow_at(x) is affine; returns the true flow."""
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    fu, fv = flow_at(x, y)
+    # invert the affine map numerically: g^-1(p) by fixed-point iteration (the flow is smooth and small)
+    sx, sy = x.copy(), y.copy()
+    for _ in range(50):
+        du, dv = flow_at(sx, sy)
+        sx, sy = x - du, y - dv
+    first = torch.from_numpy(texture(x, y)).float()[None]
+    second = torch.from_numpy(texture(sx, sy)).float()[None]
+    return first, second, np.stack([fu, fv]).astype(np.float32)
+
+
+def interior_epe(flow: np.ndarray, truth: np.ndarray, margin: int = 4) -> float:
+    err = np.sqrt(((flow - truth) ** 2).sum(0))
+    return float(err[margin:-margin, margin:-margin].mean())
+
+
+def test_pyramid_matches_opencv_sizes():
+    sizes = pyramid_sizes(94, 300, OPENCV_PRESET)
+    assert len(sizes) == 10
+    assert sizes[:3] == [(94, 300), (76, 240), (61, 193)] and sizes[-1] == (13, 41)
+    assert min(pyramid_sizes(94, 300, PIPELINE_PRESET)[-2]) > 15
+
+
+@pytest.mark.parametrize("params", [PIPELINE_PRESET, OPENCV_PRESET], ids=["pipeline", "opencv"])
+def test_subpixel_translation(params):
+    first, second, truth = warped_pair(lambda x, y: (np.full_like(x, 1.3), np.full_like(x, -0.6)))
+    flow = brox_flow(first, second, params)[0].numpy()
+    assert interior_epe(flow, truth) < 0.05
+
+
+def test_smooth_affine_motion():
+    def affine(x, y):
+        return 0.8 + 0.03 * (x - W / 2) - 0.01 * (y - H / 2), -0.4 + 0.02 * (x - W / 2) + 0.015 * (y - H / 2)
+
+    first, second, truth = warped_pair(affine)
+    flow = brox_flow(first, second, PIPELINE_PRESET)[0].numpy()
+    assert interior_epe(flow, truth) < 0.1
+
+
+def test_batch_equals_single_pairs():
+    pairs = [warped_pair(lambda x, y, s=s: (np.full_like(x, s), np.full_like(x, 0.5 - s))) for s in (0.4, 1.1, -0.7)]
+    first = torch.cat([p[0] for p in pairs])
+    second = torch.cat([p[1] for p in pairs])
+    for backend in ("numba", "torch"):
+        batched = brox_flow(first, second, PIPELINE_PRESET, backend=backend)
+        singles = torch.cat([brox_flow(first[i:i + 1], second[i:i + 1], PIPELINE_PRESET, backend=backend)
+                             for i in range(3)])
+        assert torch.allclose(batched, singles, atol=1e-4), backend
+
+
+def test_numba_level_equals_torch_level():
+    """One pyramid level (warp, lagged nonlinearity, red-black SOR) agrees between the two solvers,
+    for OpenCV's over-relaxed omega too, on an odd-sized grid with a non-zero flow."""
+    g = torch.Generator().manual_seed(0)
+    i0 = torch.rand(2, 13, 41, generator=g)
+    i1 = torch.roll(i0, 1, 2) * 0.9 + 0.05
+    u, v = torch.randn(2, 2, 13, 41, generator=g).unbind(0)
+    kernel = torch.tensor(OPENCV_PRESET.derivative_kernel)
+    for params, tolerance in ((OPENCV_PRESET, 0.05), (PIPELINE_PRESET, 0.01)):
+        expected = _level_torch(i0, i1, u, v, kernel, params)
+        got = _level_numba(i0, i1, u, v, kernel, params)
+        for a, b in zip(expected, got):
+            assert (a - b).abs().max() < tolerance and (a - b).abs().mean() < 1e-3
+
+
+def test_numba_flow_equals_torch_flow():
+    """Whole pyramid with the pipeline preset (stable omega): the CPU kernel gives the torch path's flow."""
+    first, second, _ = warped_pair(lambda x, y: (1.5 + 0.02 * (x - W / 2), -0.5 + 0.01 * (y - H / 2)))
+    a = brox_flow(first, second, PIPELINE_PRESET, backend="numba")
+    b = brox_flow(first, second, PIPELINE_PRESET, backend="torch")
+    assert (a - b).abs().max() < 1e-2 and (a - b).abs().mean() < 1e-3
+
+
+def test_motorcycle_epe_pipeline_preset():
+    from benchmarks.bench_flow import endpoint_error, motorcycle_pair
+
+    first, second, truth, valid = motorcycle_pair()
+    flow = compute_flow(first, second, "bf")
+    assert flow.shape == (1, 2, 94, 300) and flow.dtype == np.float32
+    assert endpoint_error(flow[0], truth, valid) <= 2.5
+
+
+def test_presets_and_overrides():
+    assert OPENCV_PRESET == BroxParams()
+    assert (OPENCV_PRESET.alpha, OPENCV_PRESET.gamma, OPENCV_PRESET.scale_factor) == (0.197, 50.0, 0.8)
+    assert (OPENCV_PRESET.inner_iterations, OPENCV_PRESET.solver_iterations, OPENCV_PRESET.omega) == (5, 10, 1.99)
+    assert brox_params("opencv", alpha=0.3).alpha == 0.3
+    assert brox_params("pipeline") == PIPELINE_PRESET
+    with pytest.raises(ValueError, match="unknown Brox parameters"):
+        brox_params("pipeline", alpah=0.3)
+    with pytest.raises(ValueError, match="unknown Brox preset"):
+        brox_params("kitti")
+    with pytest.raises(ValueError):
+        BroxParams(scale_factor=1.0)
+
+
+# --- compute_flow -------------------------------------------------------------------------------
+
+
+def uint8_pair(shift: int = 2, colour: bool = False):
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    first = (255 * texture(x, y)).astype(np.uint8)
+    second = (255 * texture(x - shift, y)).astype(np.uint8)
+    if colour:
+        first, second = (np.stack([im, im // 2 + 40, 255 - im], -1) for im in (first, second))
+    return first[None], second[None]
+
+
+@pytest.mark.parametrize("method", ["bf", "dis", "farneback"])
+def test_compute_flow_methods_recover_shift(method):
+    first, second = uint8_pair(shift=2)
+    flow = compute_flow(first, second, method)
+    assert flow.shape == (1, 2, H, W) and flow.dtype == np.float32
+    inner = flow[0, :, 8:-8, 8:-8]
+    assert abs(float(np.median(inner[0])) - 2.0) < 0.2 and abs(float(np.median(inner[1]))) < 0.2
+
+
+def test_compute_flow_colour_is_luma_of_rgb():
+    import cv2
+
+    first, second = uint8_pair(colour=True)
+    grey = [cv2.cvtColor(x[0], cv2.COLOR_RGB2GRAY)[None] for x in (first, second)]
+    np.testing.assert_array_equal(compute_flow(first, second, "dis"), compute_flow(*grey, "dis"))
+
+
+def test_compute_flow_batch_size_splits_without_changing_the_result():
+    first, second = uint8_pair()
+    first, second = np.repeat(first, 3, 0), np.repeat(second, 3, 0)
+    whole = compute_flow(first, second, "bf", preset="opencv", device="cpu")
+    split = compute_flow(first, second, "bf", preset="opencv", device="cpu", batch_size=2)
+    np.testing.assert_allclose(whole, split, atol=1e-5)
+
+
+def test_compute_flow_rejects_bad_input():
+    first, second = uint8_pair()
+    with pytest.raises(InputError, match="differ in shape"):
+        compute_flow(first, second[:, :-1], "dis")
+    with pytest.raises(InputError, match="uint8"):
+        compute_flow(first.astype(np.float32), second, "dis")
+    with pytest.raises(InputError, match=r"\(B,H,W\)"):
+        compute_flow(first[0], second[0], "dis")
+    with pytest.raises(ValueError, match="bf, dis, farneback, flownet"):
+        compute_flow(first, second, "lucas-kanade")
+    assert METHODS == ("bf", "dis", "farneback", "flownet")
+
+
+def test_compute_flow_guards_against_nan(monkeypatch):
+    import pipeline.flow.brox as brox
+
+    monkeypatch.setattr(brox, "brox_flow", lambda a, b, *args, **kw: torch.full((len(a), 2, *a.shape[1:]), float("nan")))
+    first, second = uint8_pair()
+    with pytest.raises(InputError, match="NaN"):
+        compute_flow(first, second, "bf")
+
+
+def test_compute_flow_dispatches_flownet_lazily(monkeypatch):
+    import pipeline.flow.flownet as flownet
+
+    calls = {}
+
+    def fake(first, second, checkpoint=None, device=None, **kw):
+        calls.update(checkpoint=checkpoint, device=device, shape=first.shape)
+        return np.zeros((len(first), 2, *first.shape[1:3]), np.float32)
+
+    monkeypatch.setattr(flownet, "flownet_flow", fake)
+    first, second = uint8_pair(colour=True)
+    flow = compute_flow(first, second, "flownet", checkpoint="model.pt", device="cpu")
+    assert flow.shape == (1, 2, H, W)
+    assert calls == {"checkpoint": "model.pt", "device": "cpu", "shape": (1, H, W, 3)}
+    assert flow_pkg.METHODS[-1] == "flownet"
