@@ -1,0 +1,160 @@
+"""Car-like camera trajectories: speed 0..60 km/h, braking, stops, turns, small pitch and roll.
+
+A simple vehicle model integrated at 100 Hz: a driver plans manoeuvres (cruise, stop, turn), a
+jerk-limited speed controller follows the target speed, and the yaw rate is the speed times a
+curvature (so a stopped car cannot turn), limited to `MAX_YAW_RATE` and a lateral acceleration.
+Pitch follows the longitudinal acceleration (nose dips when braking), roll the lateral one, plus a
+small road-induced oscillation and bounce. World frame: the first camera (KITTI: pose 0 = identity),
+x right, y down, z forward; the road is the plane y = CAMERA_HEIGHT.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.geometry import euler_zyx_to_matrix
+
+CAMERA_HEIGHT = 1.65  # metres above the road
+MAX_SPEED = 60.0 / 3.6  # m/s
+MAX_YAW_RATE = np.deg2rad(20.0)  # rad/s
+MAX_LATERAL_ACCEL = 3.0  # m/s^2
+MIN_TURN_RADIUS = 6.0  # m
+YAW_ACCEL = np.deg2rad(25.0)  # rad/s^2
+SIM_RATE = 100  # integration steps per second
+
+# Speed ranges (km/h) of the driving styles; sequence k uses style k % len(STYLES).
+STYLES = (
+    {"cruise": (15, 40), "stop": 0.35, "turn": 0.35},  # narrow town streets
+    {"cruise": (30, 60), "stop": 0.15, "turn": 0.20},  # arterial road
+    {"cruise": (20, 50), "stop": 0.30, "turn": 0.30},  # urban
+    {"cruise": (45, 60), "stop": 0.05, "turn": 0.10},  # fast suburban road
+)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Camera poses at the frame rate plus the dense vehicle path the world is built along.
+
+    poses: (N, 4, 4) camera-to-world, poses[0] = identity. speed: (N,) m/s. yaw_rate: (N,) rad/s.
+    path_xz: (M, 2) dense ground positions (x, z) of the vehicle, M = (N - 1) * SIM_RATE / fps + 1.
+    """
+
+    poses: np.ndarray
+    speed: np.ndarray
+    yaw_rate: np.ndarray
+    path_xz: np.ndarray
+
+
+def _plan(rng: np.random.Generator, style: dict, duration: float) -> list[dict]:
+    """A list of manoeuvres covering at least `duration` seconds."""
+    plan, total = [], 0.0
+    while total < duration + 5.0:
+        r = rng.random()
+        if r < style["stop"]:
+            plan.append({"kind": "stop", "wait": rng.uniform(1.0, 3.0), "decel": rng.uniform(1.5, 4.0)})
+            total += 6.0
+        elif r < style["stop"] + style["turn"]:
+            angle = np.deg2rad(rng.uniform(25.0, 90.0)) * rng.choice([-1.0, 1.0])
+            plan.append({"kind": "turn", "speed": rng.uniform(12.0, 28.0) / 3.6, "angle": angle,
+                         "decel": rng.uniform(1.5, 3.0)})
+            total += 8.0
+        else:
+            hold = rng.uniform(2.0, 6.0)
+            curvature = rng.choice([0.0, rng.uniform(-1.0, 1.0) / 150.0])
+            plan.append({"kind": "cruise", "speed": rng.uniform(*style["cruise"]) / 3.6, "hold": hold,
+                         "curvature": curvature, "accel": rng.uniform(1.0, 2.5)})
+            total += hold + 3.0
+    return plan
+
+
+def _clip(value: float, low: float, high: float) -> float:
+    return min(max(value, low), high)
+
+
+def _smooth_noise(rng: np.random.Generator, t: np.ndarray, amplitude: float, freqs: tuple) -> np.ndarray:
+    """Sum of sines with random frequencies in `freqs` (Hz), zero at t = 0."""
+    out = np.zeros_like(t)
+    for _ in range(3):
+        out += np.sin(2 * np.pi * rng.uniform(*freqs) * t) * rng.uniform(0.3, 1.0)
+    return amplitude * out / 3.0
+
+
+def generate_trajectory(frames: int, rng: np.random.Generator, style: int = 0, fps: float = 10.0) -> Trajectory:
+    """Simulate a drive of `frames` frames at `fps` with driving style `style` (index into STYLES)."""
+    steps_per_frame = int(round(SIM_RATE / fps))
+    n = (frames - 1) * steps_per_frame + 1
+    dt = 1.0 / SIM_RATE
+    plan = _plan(rng, STYLES[style % len(STYLES)], n * dt)
+    moving = rng.random() < 0.7
+    v = rng.uniform(*STYLES[style % len(STYLES)]["cruise"]) / 3.6 if moving else 0.0
+    accel, yaw_rate, heading, x, z = 0.0, 0.0, 0.0, 0.0, 0.0
+    speed = np.empty(n)
+    omega = np.empty(n)
+    acc = np.empty(n)
+    xs, zs, psi = np.empty(n), np.empty(n), np.empty(n)
+    step_plan, phase_time, turned = 0, 0.0, 0.0
+    jerk = 4.0  # m/s^3
+    for k in range(n):
+        speed[k], omega[k], acc[k], xs[k], zs[k], psi[k] = v, yaw_rate, accel, x, z, heading
+        m = plan[step_plan]
+        kind = m["kind"]
+        target_v, curvature, done = v, 0.0, False
+        if kind == "cruise":
+            target_v, curvature = m["speed"], m["curvature"]
+            a_lim = (m["accel"], 2.5)
+            if abs(v - target_v) < 0.3:
+                phase_time += dt
+            done = phase_time > m["hold"]
+        elif kind == "stop":
+            target_v, a_lim = 0.0, (2.0, m["decel"])
+            if v < 1e-3:
+                phase_time += dt
+            done = phase_time > m["wait"]
+        else:  # turn: slow down, then turn at up to MAX_YAW_RATE, then hand over
+            target_v, a_lim = m["speed"], (1.5, m["decel"])
+            if v < target_v + 0.5:
+                remaining = abs(m["angle"]) - turned
+                # Ease out: stop turning in time for the yaw rate to ramp down.
+                ramp = yaw_rate**2 / (2 * YAW_ACCEL)
+                if remaining > ramp:
+                    curvature = math.copysign(1.0 / MIN_TURN_RADIUS, m["angle"])
+                done = remaining <= 0.0 or (remaining <= ramp and abs(yaw_rate) < 1e-3)
+        # Jerk-limited speed controller.
+        a_cmd = _clip(1.2 * (target_v - v), -a_lim[1], a_lim[0])
+        accel += _clip(a_cmd - accel, -jerk * dt, jerk * dt)
+        v = _clip(v + accel * dt, 0.0, MAX_SPEED)
+        if v == 0.0 or v == MAX_SPEED:
+            accel = min(accel, 0.0) if v == MAX_SPEED else max(accel, 0.0)
+        # Yaw rate = speed x curvature, limited in rate, lateral acceleration and magnitude.
+        limit = min(MAX_YAW_RATE, MAX_LATERAL_ACCEL / max(v, 1e-6), v / MIN_TURN_RADIUS)
+        target_w = _clip(v * curvature, -limit, limit)
+        yaw_rate += _clip(target_w - yaw_rate, -YAW_ACCEL * dt, YAW_ACCEL * dt)
+        yaw_rate = _clip(yaw_rate, -limit, limit)
+        heading += yaw_rate * dt
+        if kind == "turn":
+            turned += abs(yaw_rate) * dt
+        x += v * math.sin(heading) * dt
+        z += v * math.cos(heading) * dt
+        if done and step_plan + 1 < len(plan):
+            step_plan, phase_time, turned = step_plan + 1, 0.0, 0.0
+    # Sample 0 is the initial state: origin, heading 0, no pitch, roll or bounce (pose 0 = identity).
+    t = np.arange(n) * dt
+    pitch = 0.006 * acc + _smooth_noise(rng, t, np.deg2rad(0.3), (0.6, 2.0))
+    roll = -0.004 * speed * omega + _smooth_noise(rng, t, np.deg2rad(0.25), (0.4, 1.5))
+    bounce = _smooth_noise(rng, t, 0.01, (0.8, 2.5))
+    keep = slice(0, n, steps_per_frame)
+    poses = np.zeros((frames, 4, 4))
+    # R = Ry(heading) Rx(pitch) Rz(roll): heading about the down axis, pitch about x, roll about z.
+    zero = np.zeros(frames)
+    yaw_m = euler_zyx_to_matrix(np.stack([zero, psi[keep], zero], -1))
+    pitch_m = euler_zyx_to_matrix(np.stack([zero, zero, pitch[keep]], -1))
+    roll_m = euler_zyx_to_matrix(np.stack([roll[keep], zero, zero], -1))
+    poses[:, :3, :3] = yaw_m @ pitch_m @ roll_m
+    poses[:, 0, 3] = xs[keep]
+    poses[:, 1, 3] = -bounce[keep]
+    poses[:, 2, 3] = zs[keep]
+    poses[:, 3, 3] = 1.0
+    return Trajectory(poses=poses, speed=speed[keep], yaw_rate=omega[keep], path_xz=np.stack([xs, zs], -1))
