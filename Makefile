@@ -16,8 +16,10 @@ $(VENV)/.installed: pyproject.toml
 
 install: $(VENV)/.installed
 
+# Each stage appends its wall time and peak memory to benchmarks/results/pipeline_stages.jsonl.
 run: install
-	PATH="$(abspath $(VENV))/bin:$$PATH" dvc repro
+	mkdir -p benchmarks/results
+	PATH="$(abspath $(VENV))/bin:$$PATH" LSVO_STAGE_LOG="$(abspath benchmarks/results/pipeline_stages.jsonl)" dvc repro
 
 # pytest exits 5 when it collects nothing: that is a failure here, loudly.
 test: install

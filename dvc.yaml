@@ -42,7 +42,10 @@ stages:
 
   flownet_pretrain:
     cmd: lsvo flownet pretrain
+    deps:
+      - data/raw/synthetic
     params:
+      - datasets.synthetic.train
       - flownet
     outs:
       - data/models/flownet/flownet.pt:

@@ -44,7 +44,7 @@ datasets:
     layout: malaga
 
 synth:
-  frames: {quick: 240, paper: 400}
+  frames: {quick: 200, paper: 400}
   width: 620
   height: 188
   seed: 0
@@ -63,20 +63,25 @@ flow:
   dtype: int16            # int16 (fixed point, 0.01 px, Blosc lz4: 3.7x smaller) | float16
   scheduler: null         # null = local threads; "processes"; or a Dask scheduler address tcp://host:port
   bf:
-    preset: pipeline      # pipeline | opencv (the reference values of OpenCV's CUDA BroxOpticalFlow)
+    preset: synthetic     # pipeline (general) | synthetic (tuned on the synthetic world) | opencv (OpenCV's CUDA values)
     batch_size: 32
   dis:
     preset: medium
   flownet:
     checkpoint: data/models/flownet/flownet.pt
-    batch_size: 8
+    batch_size: 16
+    size: {quick: [64, 192], paper: [128, 384]}   # network input (H, W); flow comes back at 300x94
 
-flownet:
+flownet:                  # pretraining of the embedded FlowNet weights
   variant: S              # S | C
-  steps: {quick: 1500, paper: 300000}
-  batch_size: {quick: 8, paper: 8}
-  lr: {quick: 0.0003, paper: 0.0001}
-  size: {quick: [128, 384], paper: [384, 512]}
+  width: {quick: 0.5, paper: 1.0}   # channel multiplier: the quick profile trains a narrow FlowNetS on CPU
+  steps: {quick: 500, paper: 300000}
+  batch_size: 8
+  lr: {quick: 0.001, paper: 0.0001}
+  size: {quick: [64, 192], paper: [128, 384]}   # training size (H, W), multiples of 64: the inference size
+  driving_fraction: 0.75  # share of pairs from the driving world (the rest FlyingChairs-like)
+  driving_pairs: {quick: 600, paper: 5000}    # pool of driving-world pairs with exact flow
+  chairs_pairs: {quick: 300, paper: null}     # fixed pool of chairs pairs (null: a new pair per sample)
   seed: 0
 
 train:
@@ -88,7 +93,7 @@ train:
   seed: 0
   val_fraction: 0.1
   lsvo:
-    epochs: {quick: 6, paper: 100}
+    epochs: {quick: 2, paper: 100}   # quick: the CPU budget (LS-VO trains at ~20 samples/s on 2 cores)
     batch_size: 32
     lr: 0.001
     beta: 20
@@ -96,7 +101,7 @@ train:
     flow_loss: signed     # signed | clipped (the published code)
     pose_loss: paper      # paper | published
   stvo:
-    epochs: {quick: 6, paper: 100}
+    epochs: {quick: 4, paper: 100}
     batch_size: 32
     lr: 0.001
     beta: 20

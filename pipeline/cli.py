@@ -37,11 +37,12 @@ def command(group: typer.Typer, name: str | None = None):
     def decorate(fn):
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
-            from stages.common import setup_logging
+            from stages.common import record_resources, setup_logging
 
             setup_logging()
             try:
-                return fn(*args, **kwargs)
+                with record_resources(" ".join(sys.argv[1:]) or fn.__name__):
+                    return fn(*args, **kwargs)
             except InputError as exc:
                 typer.echo(f"error: {exc}", err=True)
                 raise typer.Exit(1) from None

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
+import resource
 import sys
-from contextlib import contextmanager
+import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 
 log = logging.getLogger("lsvo")
 
@@ -48,3 +51,20 @@ def progress_bar(total: int, description: str) -> Iterator:
     with Progress(transient=False) as bar:
         task = bar.add_task(description, total=total)
         yield lambda n=1: bar.advance(task, n)
+
+
+@contextmanager
+def record_resources(command: str) -> Iterator[None]:
+    """Log a command's wall time and peak memory; append them as JSON to $LSVO_STAGE_LOG if set.
+
+    `make run` sets it so that the benchmarks can report every stage of a real pipeline run.
+    """
+    started = time.perf_counter()
+    yield
+    seconds = time.perf_counter() - started
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    log.log(logging.INFO if os.environ.get("LSVO_STAGE_LOG") else logging.DEBUG,
+            "%s: %.1f s, peak memory %.0f MB", command, seconds, peak_mb)
+    if os.environ.get("LSVO_STAGE_LOG"):
+        with open(os.environ["LSVO_STAGE_LOG"], "a") as out:
+            out.write(json.dumps({"command": command, "seconds": round(seconds, 2), "peak_mb": round(peak_mb)}) + "\n")

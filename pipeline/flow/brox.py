@@ -74,7 +74,13 @@ result is chaotic in float rounding (1e-6 noise on the input moves the flow by 0
 so CPU and GPU runs would differ; at 1.9 the same noise moves it by 1e-4 px."""
 
 
-PRESETS = {"pipeline": PIPELINE_PRESET, "opencv": OPENCV_PRESET}
+SYNTHETIC_PRESET = BroxParams(alpha=0.1, scale_factor=0.9, omega=1.9, presmooth_sigma=0.7)
+"""Tuned on pairs (steps 1-3) of the synthetic world's training sequences at 300x94: EPE on its test
+sequences 1.00 / 2.56 / 3.94 px at steps 1 / 2 / 3 against the pipeline preset's 1.50 / 3.46 / 4.56
+(both still above DIS medium's 0.85 / 1.99 / 3.12). Less smooth than the pipeline preset, so worse on
+the motorcycle pair (3.37 px); at about 45 ms a pair."""
+
+PRESETS = {"pipeline": PIPELINE_PRESET, "opencv": OPENCV_PRESET, "synthetic": SYNTHETIC_PRESET}
 
 
 def brox_params(preset: str | BroxParams = "pipeline", **overrides) -> BroxParams:

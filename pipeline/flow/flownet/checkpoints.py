@@ -3,7 +3,7 @@
 The project checkpoint (``MODEL.pt``) is a dict::
 
     {"format": "lsvo-flownet", "version": 1, "state_dict": {...},
-     "layout": {"variant", "batch_norm", "deconv_bias", "predict_bias", "upsample_bias"},
+     "layout": {"variant", "batch_norm", "deconv_bias", "predict_bias", "upsample_bias", "width"},
      "normalisation": {"order", "mean", "scale"}, "div_flow": 20.0,
      "source": "clement" | "clement-caffe" | "nvidia" | "pretrained", "source_sha256": str | None,
      "training": {...} (pretrained only)}
@@ -11,7 +11,8 @@ The project checkpoint (``MODEL.pt``) is a dict::
 Public checkpoints (FlowNetPytorch's ``flownets_EPE1.951``, ``flownets_bn_EPE2.459``,
 ``flownetc_EPE1.766``, ``flownets_from_caffe``; flownet2-pytorch's ``FlowNet2-S``, ``FlowNet2-C``)
 are dicts with a ``state_dict``; the layout is detected from its keys, the input normalisation
-cannot be and comes from ``source``.
+cannot be and comes from ``source``. Public files are width 1; a layout without ``width`` (written
+before it existed) is width 1 too.
 """
 
 import hashlib

@@ -5,7 +5,8 @@ NVIDIA/flownet2-pytorch (``conv1`` .. ``conv6_1``, ``conv_redir``, ``deconv5..2`
 ``predict_flow6..2``, ``upsampled_flow6_to_5 .. 3_to_2``; ``conv`` blocks are
 ``Sequential(Conv2d, [BatchNorm2d], LeakyReLU(0.1))``), so their checkpoints load with
 ``strict=True``. The two ports differ only in which layers carry biases and whether batch norm is
-used; `Layout` names those differences.
+used; `Layout` names those differences. `Layout.width` scales every internal channel count (a
+narrow network trains in minutes on a CPU); the public ports are width 1.
 
 Both networks take a normalised pair (B, 6, H, W), H and W multiples of 64, and return the
 multi-scale predictions ``(flow2, flow3, flow4, flow5, flow6)`` at 1/4 .. 1/64 of the input size, in
@@ -18,22 +19,32 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .correlation import correlate
+from .correlation import correlate, correlation_offsets
 
 NEGATIVE_SLOPE = 0.1
 DIV_FLOW = 20.0
 SIZE_MULTIPLE = 64
+CORRELATION_CHANNELS = len(correlation_offsets())  # 441 displacements, whatever the width
 
 
 @dataclass(frozen=True)
 class Layout:
-    """Which FlowNet a state dict holds: variant, batch norm and the optional biases."""
+    """Which FlowNet a state dict holds: variant, batch norm, the optional biases and the width.
+
+    width multiplies every internal channel count (`channels`); the inputs (6 channels, or 3 per
+    frame for C), the flow outputs (2) and the correlation (441 displacements) keep theirs.
+    """
 
     variant: str  # "S" or "C"
     batch_norm: bool = False
     deconv_bias: bool = False
     predict_bias: bool = False
     upsample_bias: bool = False
+    width: float = 1.0
+
+    def channels(self, planes: int) -> int:
+        """A layer's channel count at this width: ``planes`` of the public ports, scaled, at least 8."""
+        return max(8, round(planes * self.width))
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -72,27 +83,32 @@ class FlowNetBase(nn.Module):
     """The layers both variants share: conv3_1 .. conv6_1 and the refinement decoder."""
 
     def __init__(self, layout: Layout, conv3_1_in: int):
+        """conv3_1_in: channels into conv3_1 (the variant's encoder head); conv2 has 128 at width 1."""
         super().__init__()
         self.layout = layout
         bn = layout.batch_norm
-        self.conv3_1 = conv(bn, conv3_1_in, 256)
-        self.conv4 = conv(bn, 256, 512, stride=2)
-        self.conv4_1 = conv(bn, 512, 512)
-        self.conv5 = conv(bn, 512, 512, stride=2)
-        self.conv5_1 = conv(bn, 512, 512)
-        self.conv6 = conv(bn, 512, 1024, stride=2)
-        self.conv6_1 = conv(bn, 1024, 1024)
+        c2, c3, c4, c5, c6 = (layout.channels(c) for c in (128, 256, 512, 512, 1024))
+        d5, d4, d3, d2 = (layout.channels(c) for c in (512, 256, 128, 64))
+        self.conv3_1 = conv(bn, conv3_1_in, c3)
+        self.conv4 = conv(bn, c3, c4, stride=2)
+        self.conv4_1 = conv(bn, c4, c4)
+        self.conv5 = conv(bn, c4, c5, stride=2)
+        self.conv5_1 = conv(bn, c5, c5)
+        self.conv6 = conv(bn, c5, c6, stride=2)
+        self.conv6_1 = conv(bn, c6, c6)
 
-        self.deconv5 = deconv(1024, 512, layout.deconv_bias)
-        self.deconv4 = deconv(1026, 256, layout.deconv_bias)
-        self.deconv3 = deconv(770, 128, layout.deconv_bias)
-        self.deconv2 = deconv(386, 64, layout.deconv_bias)
+        # Each decoder level sees the encoder features, the up-convolved coarser level and its flow.
+        concat5, concat4, concat3, concat2 = c5 + d5 + 2, c4 + d4 + 2, c3 + d3 + 2, c2 + d2 + 2
+        self.deconv5 = deconv(c6, d5, layout.deconv_bias)
+        self.deconv4 = deconv(concat5, d4, layout.deconv_bias)
+        self.deconv3 = deconv(concat4, d3, layout.deconv_bias)
+        self.deconv2 = deconv(concat3, d2, layout.deconv_bias)
 
-        self.predict_flow6 = predict_flow(1024, layout.predict_bias)
-        self.predict_flow5 = predict_flow(1026, layout.predict_bias)
-        self.predict_flow4 = predict_flow(770, layout.predict_bias)
-        self.predict_flow3 = predict_flow(386, layout.predict_bias)
-        self.predict_flow2 = predict_flow(194, layout.predict_bias)
+        self.predict_flow6 = predict_flow(c6, layout.predict_bias)
+        self.predict_flow5 = predict_flow(concat5, layout.predict_bias)
+        self.predict_flow4 = predict_flow(concat4, layout.predict_bias)
+        self.predict_flow3 = predict_flow(concat3, layout.predict_bias)
+        self.predict_flow2 = predict_flow(concat2, layout.predict_bias)
 
         self.upsampled_flow6_to_5 = upsample_flow(layout.upsample_bias)
         self.upsampled_flow5_to_4 = upsample_flow(layout.upsample_bias)
@@ -133,11 +149,11 @@ class FlowNetS(FlowNetBase):
     """FlowNetSimple: both frames stacked as six input channels."""
 
     def __init__(self, layout: Layout):
-        super().__init__(layout, conv3_1_in=256)
-        bn = layout.batch_norm
-        self.conv1 = conv(bn, 6, 64, kernel_size=7, stride=2)
-        self.conv2 = conv(bn, 64, 128, kernel_size=5, stride=2)
-        self.conv3 = conv(bn, 128, 256, kernel_size=5, stride=2)
+        super().__init__(layout, conv3_1_in=layout.channels(256))
+        bn, ch = layout.batch_norm, layout.channels
+        self.conv1 = conv(bn, 6, ch(64), kernel_size=7, stride=2)
+        self.conv2 = conv(bn, ch(64), ch(128), kernel_size=5, stride=2)
+        self.conv3 = conv(bn, ch(128), ch(256), kernel_size=5, stride=2)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """x: (B, 6, H, W) -> (flow2, ..., flow6)."""
@@ -149,12 +165,12 @@ class FlowNetC(FlowNetBase):
     """FlowNetCorr: a shared three-layer tower per frame, joined by a correlation layer."""
 
     def __init__(self, layout: Layout):
-        super().__init__(layout, conv3_1_in=32 + 441)
-        bn = layout.batch_norm
-        self.conv1 = conv(bn, 3, 64, kernel_size=7, stride=2)
-        self.conv2 = conv(bn, 64, 128, kernel_size=5, stride=2)
-        self.conv3 = conv(bn, 128, 256, kernel_size=5, stride=2)
-        self.conv_redir = conv(bn, 256, 32, kernel_size=1)
+        super().__init__(layout, conv3_1_in=layout.channels(32) + CORRELATION_CHANNELS)
+        bn, ch = layout.batch_norm, layout.channels
+        self.conv1 = conv(bn, 3, ch(64), kernel_size=7, stride=2)
+        self.conv2 = conv(bn, ch(64), ch(128), kernel_size=5, stride=2)
+        self.conv3 = conv(bn, ch(128), ch(256), kernel_size=5, stride=2)
+        self.conv_redir = conv(bn, ch(256), ch(32), kernel_size=1)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """x: (B, 6, H, W) -> (flow2, ..., flow6)."""

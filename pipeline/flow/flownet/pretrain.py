@@ -139,6 +139,7 @@ def pretrain(
     seed: int = 0,
     resume: bool = True,
     batch_norm: bool = True,
+    width: float = 1.0,
     n_pairs: int | None = None,
     extra_pairs: Iterator[Pair] | None = None,
     extra_fraction: float = 0.5,
@@ -152,24 +153,25 @@ def pretrain(
     size (default ``size``) and cropped; their motions scale with the render size. n_pairs: train
     on a fixed set of that many chairs pairs (None: a new pair for every sample). extra_pairs: an iterator of (img1, img2, flow)
     pairs (flow may be non-finite where unknown) used for a fraction ``extra_fraction`` of the
-    samples; its position is not part of the resume state. Deterministic on CPU for a seed, also
-    across a resume. Returns the checkpoint info (``training`` holds the settings and losses).
+    samples; its position is not part of the resume state. width: the channel-width multiplier
+    (`Layout.width`). Deterministic on CPU for a seed, also across a resume. Returns the checkpoint info (``training`` holds the settings and losses).
     """
     out = Path(out)
-    height, width = size
+    size = tuple(size)
     render_size = tuple(render_size or size)
-    if height % SIZE_MULTIPLE or width % SIZE_MULTIPLE:
-        raise InputError(f"{out}: pretraining size must be multiples of {SIZE_MULTIPLE}, got {height}x{width}")
+    if size[0] % SIZE_MULTIPLE or size[1] % SIZE_MULTIPLE:
+        raise InputError(f"{out}: pretraining size must be multiples of {SIZE_MULTIPLE}, got {size[0]}x{size[1]}")
     device = torch.device(device) if device is not None else default_device()
     settings = {
-        "variant": variant, "batch_size": batch_size, "lr": lr, "size": [height, width],
+        "variant": variant, "batch_size": batch_size, "lr": lr, "size": list(size),
         "render_size": list(render_size), "seed": seed,
-        "batch_norm": batch_norm, "n_pairs": n_pairs, "extra_fraction": extra_fraction if extra_pairs else 0.0,
+        "batch_norm": batch_norm, "width": float(width), "n_pairs": n_pairs,
+        "extra_fraction": extra_fraction if extra_pairs else 0.0,
     }
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    model = build_flownet(Layout(variant=variant, batch_norm=batch_norm)).to(device)
+    model = build_flownet(Layout(variant=variant, batch_norm=batch_norm, width=width)).to(device)
     with torch.no_grad():  # start from zero flow: a short run then improves on "no motion" at once
         for name in ("predict_flow6", "predict_flow5", "predict_flow4", "predict_flow3", "predict_flow2"):
             getattr(model, name).weight.zero_()
@@ -202,7 +204,7 @@ def pretrain(
     with tqdm(total=steps, initial=min(step, steps), disable=not show, desc=f"pretrain FlowNet{variant}") as bar:
         while step < steps:
             x, target, valid = _batch(
-                rng, batch_size, (height, width), render_size, fixed_pairs, extra_pairs, extra_fraction, device
+                rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_fraction, device
             )
             loss = multiscale_epe(model(x), target, valid)
             optimizer.zero_grad()
