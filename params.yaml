@@ -75,7 +75,7 @@ flow:
 flownet:                  # pretraining of the embedded FlowNet weights
   variant: S              # S | C
   width: {quick: 0.5, paper: 1.0}   # channel multiplier: the quick profile trains a narrow FlowNetS on CPU
-  steps: {quick: 500, paper: 300000}
+  steps: {quick: 400, paper: 300000}
   batch_size: 8
   lr: {quick: 0.001, paper: 0.0001}
   size: {quick: [64, 192], paper: [128, 384]}   # training size (H, W), multiples of 64: the inference size
@@ -93,7 +93,7 @@ train:
   seed: 0
   val_fraction: 0.1
   lsvo:
-    epochs: {quick: 2, paper: 100}   # quick: the CPU budget (LS-VO trains at ~20 samples/s on 2 cores)
+    epochs: {quick: 1, paper: 100}   # quick: the CPU budget (LS-VO trains at ~17 samples/s on 2 cores)
     batch_size: 32
     lr: 0.001
     beta: 20
@@ -101,7 +101,7 @@ train:
     flow_loss: signed     # signed | clipped (the published code)
     pose_loss: paper      # paper | published
   stvo:
-    epochs: {quick: 4, paper: 100}
+    epochs: {quick: 2, paper: 100}
     batch_size: 32
     lr: 0.001
     beta: 20

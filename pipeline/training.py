@@ -79,12 +79,15 @@ class TrainConfig:
     buffer_chunks: int = 4
     amp: bool = True
 
-    def digest(self, sources: Sequence[tuple[str, str]]) -> str:
-        """sha256 of the configuration without `epochs`, and of the (store, group) sources."""
+    def digest(self, sources: Sequence[tuple[str, str]], data: Sequence[dict] = ()) -> str:
+        """sha256 of the configuration without `epochs`, of the (store, group) sources and of what
+        identifies their content (`data`: each group's flow method, parameters and source checksum),
+        so that a resume never continues on weights trained from other flow."""
         fields = dataclasses.asdict(self)
         fields.pop("epochs")
         fields["val_sequences"] = list(self.val_sequences)
-        text = json.dumps({"config": fields, "sources": [list(s) for s in sources]}, sort_keys=True)
+        text = json.dumps({"config": fields, "sources": [list(s) for s in sources], "data": list(data)},
+                          sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -316,7 +319,8 @@ def train(
 
     out_dir = Path(out_dir)
     path = out_dir / CHECKPOINT_NAME
-    digest = config.digest(sources)
+    identity = ("method", "params", "encoding", "scale", "frame_store_sha256")
+    digest = config.digest(sources, [{k: g.attrs.get(k) for k in identity} for g in groups])
     history: list[dict] = []
     if resume and path.exists():
         state = load_checkpoint(path)

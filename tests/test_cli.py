@@ -46,3 +46,20 @@ def test_flow_pair_rejects_corrupt_image(tmp_path):
 def test_train_rejects_bad_run_name():
     result = runner.invoke(app, ["train", "--run", "bf-xvo-d1", "--params", str(Path(__file__).parents[1] / "params.yaml")])
     assert result.exit_code == 1 and "bad run name 'bf-xvo-d1'" in result.output
+
+
+def test_flow_pair_on_real_kitti_frames(reference, tmp_path):
+    """Real consecutive KITTI frames (1.19 m forward): DIS flow written as .flo, colour PNG beside it."""
+    import numpy as np
+
+    from pipeline.flow.encode import read_flow
+
+    frames = reference / "kitti06_frames"
+    out, png = tmp_path / "f.flo", tmp_path / "f.png"
+    result = runner.invoke(app, ["flow", "pair", str(frames / "kitti06-12.png"), str(frames / "kitti06-13.png"),
+                                 "--method", "dis", "--size", "300x94", "--out", str(out), "--png", str(png)])
+    assert result.exit_code == 0, result.output
+    flow = read_flow(out)
+    assert flow.shape == (2, 94, 300) and png.stat().st_size > 1000
+    # Forward motion: flow points away from the centre, rightwards on the right half, leftwards on the left.
+    assert np.median(flow[0, 30:80, 200:290]) > 0.3 > -0.3 > np.median(flow[0, 30:80, 10:100])

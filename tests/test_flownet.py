@@ -208,7 +208,7 @@ def test_multiscale_epe_values():
 
 
 @pytest.mark.slow
-def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path):
+def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path, caplog):
     settings = dict(variant="S", batch_size=2, lr=2e-4, size=(64, 64), n_pairs=3, seed=7, progress=False)
     pairs = chairs_test_pairs(3, 64, 64, seed=7)  # n_pairs=3 renders this same tiny set first
     info = pretrain(tmp_path / "a.pt", steps=30, checkpoint_every=30, **settings)
@@ -228,8 +228,9 @@ def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path):
     assert b["training"]["losses"] == c["training"]["losses"]
     for key, value in b["state_dict"].items():
         torch.testing.assert_close(c["state_dict"][key], value, rtol=0, atol=0)
-    with pytest.raises(InputError, match="other settings"):
-        pretrain(tmp_path / "c.pt", steps=5, **{**settings, "lr": 1e-3})
+    with caplog.at_level("WARNING"):  # another lr: the 4-step resume state is not used
+        info = pretrain(tmp_path / "c.pt", steps=1, **{**settings, "lr": 1e-3})
+    assert "other settings" in caplog.text and len(info["training"]["losses"]) == 1
 
 
 @pytest.mark.slow
@@ -243,3 +244,61 @@ def test_benchmark_script_writes_table_and_json(tmp_path, capsys):
     assert {(r["variant"], r["batch_size"]) for r in results["timings"]} == {("S", 1), ("C", 1)}
     assert all(r["network_size"] == [64, 128] and r["ms_per_pair"] > 0 for r in results["timings"])
     assert "ms per pair" in capsys.readouterr().out
+
+
+def parameter_count(model: torch.nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+@pytest.mark.parametrize("variant", ["S", "C"])
+def test_width_one_is_the_public_layout_and_narrow_networks_shrink(variant):
+    layout = Layout(variant)
+    assert layout.width == 1.0 and layout.as_dict()["width"] == 1.0
+    public = build_flownet(layout, init=False)
+    shapes = {k: tuple(v.shape) for k, v in public.state_dict().items()}
+    # FlowNetPytorch's shapes (ConvTranspose2d weights are (in, out, k, k)).
+    assert shapes["conv1.0.weight"] == ((64, 6, 7, 7) if variant == "S" else (64, 3, 7, 7))
+    assert shapes["conv3_1.0.weight"] == ((256, 256, 3, 3) if variant == "S" else (256, 473, 3, 3))
+    assert shapes["conv6_1.0.weight"] == (1024, 1024, 3, 3) and shapes["deconv5.0.weight"] == (1024, 512, 4, 4)
+    assert shapes["deconv4.0.weight"] == (1026, 256, 4, 4) and shapes["deconv2.0.weight"] == (386, 64, 4, 4)
+    assert shapes["predict_flow5.weight"] == (2, 1026, 3, 3) and shapes["predict_flow2.weight"] == (2, 194, 3, 3)
+    narrow = build_flownet(Layout(variant, batch_norm=True, width=0.25), init=False)
+    assert set(narrow.state_dict()) == set(build_flownet(Layout(variant, batch_norm=True), init=False).state_dict())
+    assert narrow.conv1[0].in_channels == (6 if variant == "S" else 3) and narrow.conv1[0].out_channels == 16
+    assert narrow.predict_flow2.in_channels == 32 + 16 + 2  # conv2, deconv2 and the upsampled flow
+    if variant == "C":
+        assert narrow.conv3_1[0].in_channels == 8 + 441  # conv_redir (32 / 4) and the full correlation
+    assert parameter_count(narrow) < parameter_count(public) / 10
+
+
+def test_narrow_network_runs_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    model = build_flownet(Layout("S", batch_norm=True, width=0.25)).eval()
+    x = torch.randn(2, 6, 64, 192, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        flows = model(x)
+    assert [tuple(f.shape) for f in flows] == [(2, 2, 16 // 2**k, 48 // 2**k) for k in range(5)]
+    save_checkpoint(tmp_path / "narrow.pt", make_checkpoint(model, "pretrained"))
+    loaded, info = load_checkpoint(tmp_path / "narrow.pt")
+    assert info["layout"]["width"] == 0.25 and loaded.layout == model.layout
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(x)[0], flows[0], rtol=0, atol=0)
+
+
+def test_checkpoint_without_width_loads_as_width_one(tmp_path):
+    checkpoint = make_checkpoint(build_flownet(Layout("S")), "pretrained")
+    del checkpoint["layout"]["width"]  # written before the width existed
+    save_checkpoint(tmp_path / "old.pt", checkpoint)
+    model, _ = load_checkpoint(tmp_path / "old.pt")
+    assert model.layout == Layout("S")
+
+
+def test_pretrain_records_width_and_restarts_for_another(tmp_path, caplog):
+    settings = dict(variant="S", batch_size=2, size=(64, 64), n_pairs=1, seed=1, progress=False, width=0.125)
+    info = pretrain(tmp_path / "n.pt", steps=1, **settings)
+    assert info["layout"]["width"] == 0.125 and info["training"]["width"] == 0.125
+    assert load_checkpoint(tmp_path / "n.pt")[0].conv1[0].out_channels == 8
+    with caplog.at_level("WARNING"):
+        info = pretrain(tmp_path / "n.pt", steps=2, **{**settings, "width": 0.25})  # resume state is width 0.125
+    assert "other settings" in caplog.text and "'width': 0.125" in caplog.text
+    assert info["layout"]["width"] == 0.25 and len(info["training"]["losses"]) == 2

@@ -217,6 +217,21 @@ def test_changed_config_trains_afresh(store, tmp_path):
     assert without_seconds(fresh) == without_seconds(train(sources, tmp_path / "s", config, num_threads=1))
 
 
+def test_changed_flow_trains_afresh(store, tmp_path):
+    """Same config, same group names, but flow from another method: no resume on stale weights."""
+    sources = [(store, "00_d1")]
+    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=1)
+    train(sources, tmp_path / "r", config, num_threads=1)
+    group = zarr.open_group(store, mode="a")["00_d1"]
+    group["flow"][:] = group["flow"][:] * 2  # new flow, as a recomputed store would hold
+    group.attrs.update(method="other", params={"alpha": 1})
+    extended = train(sources, tmp_path / "r", dataclasses.replace(config, epochs=2), num_threads=1)
+    assert [row["epoch"] for row in extended] == [1, 2]
+    assert load_checkpoint(tmp_path / "r" / "model.pt")["epoch"] == 2
+    straight = train(sources, tmp_path / "s", dataclasses.replace(config, epochs=2), num_threads=1)
+    assert without_seconds(extended) == without_seconds(straight)
+
+
 @pytest.fixture
 def checkpoint(store, tmp_path) -> Path:
     train([(store, "00_d1")], tmp_path / "m", dataclasses.replace(CONFIG, val_sequences=(), epochs=1), num_threads=1)

@@ -184,6 +184,9 @@ def pretrain(
     if state is not None and state["settings"] != settings:
         log.warning("%s: saved with other settings %s: starting afresh", state_file, state["settings"])
         state = None
+    if state is not None and state["step"] > steps:
+        log.warning("%s: saved after %d steps, more than the %d asked: starting afresh", state_file, state["step"], steps)
+        state = None
     if state is not None:
         model.load_state_dict(state["state_dict"])
         optimizer.load_state_dict(state["optimizer"])
