@@ -25,7 +25,6 @@ first download (trust on first use); a later download of the same archive must m
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import http.client
 import json
 import os
@@ -45,7 +44,7 @@ from pathlib import Path, PurePosixPath
 from pipeline.datasets import kitti
 from pipeline.datasets.sequence import check_image_end, read_image
 from pipeline.errors import InputError
-from pipeline.io import atomic_path, remove_path
+from pipeline.io import atomic_path, remove_path, sha256_file
 
 KITTI_BASE_URL = "https://s3.eu-central-1.amazonaws.com/avg-kitti/"
 # part -> (archive name, size as published); listed in extraction order: the calib archive's
@@ -90,12 +89,6 @@ def _progress(show: bool, description: str, total: int | None, done: int) -> Ite
         yield lambda n: bar.advance(task, n)
 
 
-def sha256_file(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(CHUNK):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _transfer(url: str, part: Path, show: bool, timeout: float) -> None:

@@ -19,6 +19,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import zarr
@@ -30,13 +31,15 @@ from pipeline.flowstore.layout import (
     open_root, present_chunks, value_limit, zarr_store,
 )
 from pipeline.frames import FrameStore
+from pipeline.io import sha256_file
 from pipeline.geometry import pair_targets
 
 log = logging.getLogger(__name__)
 
 FlowFn = Callable[..., np.ndarray]
 # group attrs that must match for a resume to keep the chunks already written
-SPEC_KEYS = ("method", "params", "encoding", "scale", "chunk_size", "size", "frame_store_sha256")
+SPEC_KEYS = ("method", "params", "params_files_sha256", "encoding", "scale", "chunk_size", "size",
+             "frame_store_sha256")
 ARRAYS = ("flow", "pairs", "pose_rel")
 VARIANT_NAME = re.compile(r"^d(\d+)(blur)?$")
 
@@ -115,8 +118,8 @@ def compute_store(
     root.attrs.update({"layout": LAYOUT})
     _check_sizes_against_store(root, store, plans)
 
-    spec = {"method": method, "params": params, "encoding": dtype, "scale": ENCODINGS[dtype][1],
-            "chunk_size": chunk_size}
+    spec = {"method": method, "params": params, "params_files_sha256": params_files_sha256(params),
+            "encoding": dtype, "scale": ENCODINGS[dtype][1], "chunk_size": chunk_size}
     jobs: list[ChunkJob] = []
     summary: dict = {"store": str(store), "method": method, "groups": {}}
     for plan in plans:
@@ -369,6 +372,13 @@ def _progress_bar(show: bool) -> Iterator[None]:
 
     with ProgressBar(out=sys.stderr):
         yield
+
+
+def params_files_sha256(params: dict) -> dict:
+    """sha256 of every method parameter that names an existing file (e.g. a FlowNet checkpoint), so
+    that new weights at the same path recompute the groups instead of resuming on stale flow."""
+    return {key: sha256_file(Path(value)) for key, value in sorted(params.items())
+            if isinstance(value, str) and Path(value).is_file()}
 
 
 def _jsonable(params: dict) -> dict:

@@ -15,13 +15,12 @@ cannot be and comes from ``source``. Public files are width 1; a layout without 
 before it existed) is width 1 too.
 """
 
-import hashlib
 from pathlib import Path
 
 import torch
 
 from pipeline.errors import InputError
-from pipeline.io import atomic_path
+from pipeline.io import atomic_path, sha256_file
 
 from .networks import DIV_FLOW, FlowNetBase, Layout, build_flownet
 
@@ -39,14 +38,6 @@ NORMALISATIONS = {
 NORMALISATIONS["pretrained"] = NORMALISATIONS["random"] = NORMALISATIONS["clement"]
 
 _OPTIONAL_KEY_SUFFIX = ".num_batches_tracked"  # absent from files saved by old PyTorch versions
-
-
-def sha256_file(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def detect_layout(state_dict: dict) -> Layout:
