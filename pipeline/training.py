@@ -220,11 +220,28 @@ def batch_transform(
     """(flow (n, 2, H, W) pixels, pose_rel (n, 6)) -> (network input, float32 targets of `rotation`)."""
 
     def transform(flow: np.ndarray, pose_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if rotation != "euler":
-            pose_rel = geometry.pose_to_target(geometry.target_to_pose(pose_rel, "euler"), rotation)
-        return prepare_input(flow, encoding, flow_scale, color_max_norm), pose_rel.astype(np.float32)
+        return prepare_input(flow, encoding, flow_scale, color_max_norm), targets_of(pose_rel, rotation)
 
     return transform
+
+
+def targets_of(pose_rel: np.ndarray, rotation: Rotation) -> np.ndarray:
+    """Stored pose_rel (n, 6) Euler targets -> float32 targets of the `rotation` parameterisation."""
+    if rotation != "euler":
+        pose_rel = geometry.pose_to_target(geometry.target_to_pose(pose_rel, "euler"), rotation)
+    return pose_rel.astype(np.float32)
+
+
+def data_identity(groups: Sequence) -> list[dict]:
+    """What identifies the content of each flow group: its method, parameters and source checksum."""
+    keys = ("method", "params", "params_files_sha256", "encoding", "scale", "frame_store_sha256")
+    return [{key: group.attrs.get(key) for key in keys} for group in groups]
+
+
+def target_statistics(groups: Sequence, chunks: Sequence[Chunk], rotation: Rotation) -> tuple[np.ndarray, np.ndarray]:
+    """Per-component mean and standard deviation of the training targets (the pose head's frame)."""
+    targets = np.concatenate([targets_of(groups[c.source].pose_rel[c.start:c.stop], rotation) for c in chunks])
+    return targets.mean(axis=0), np.maximum(targets.std(axis=0), 1e-6).astype(np.float32)
 
 
 def open_sources(sources: Sequence[tuple[str, str]], need_targets: bool = True) -> list:
@@ -311,7 +328,10 @@ def train(
     val_loader = ChunkLoader(groups, val_chunks, config.batch_size, transform) if val_chunks else None
 
     torch.manual_seed(config.seed)
-    model = build_model(config.arch, (height, width), input_shape[0], output_size).to(device_)
+    model = build_model(config.arch, (height, width), input_shape[0], output_size)
+    mean, scale = target_statistics(groups, train_chunks, config.rotation)
+    model.pose.set_target_statistics(torch.from_numpy(mean), torch.from_numpy(scale))
+    model = model.to(device_)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
     scaler = torch.amp.GradScaler(device_.type, enabled=amp)
     losses = dict(pose_kind=config.pose_loss, beta=config.beta, flow_kind=config.flow_loss,
@@ -319,8 +339,7 @@ def train(
 
     out_dir = Path(out_dir)
     path = out_dir / CHECKPOINT_NAME
-    identity = ("method", "params", "encoding", "scale", "frame_store_sha256")
-    digest = config.digest(sources, [{k: g.attrs.get(k) for k in identity} for g in groups])
+    digest = config.digest(sources, data_identity(groups))
     history: list[dict] = []
     if resume and path.exists():
         state = load_checkpoint(path)

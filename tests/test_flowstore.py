@@ -153,6 +153,23 @@ def test_memory_url_threads_and_rerun_is_a_no_op(frames):
     assert again["chunks_computed"] == 0 and {g["status"] for g in again["groups"].values()} == {"complete"}
 
 
+def test_new_weights_at_the_same_path_recompute_the_group(tmp_path, frames, caplog):
+    """A parameter naming a file (a FlowNet checkpoint) is identified by its content, not its path."""
+    store, weights = str(tmp_path / "toy.zarr"), tmp_path / "weights.pt"
+    variants = variants_for(frames, steps=(1,))
+    flow_fn = lambda a, b, method, checkpoint: toy_flow(a, b, method)  # noqa: E731
+    weights.write_bytes(b"old")
+    compute_store(store, variants, "toy", {"checkpoint": str(weights)}, chunk_size=4, progress=False, flow_fn=flow_fn)
+    again = compute_store(store, variants, "toy", {"checkpoint": str(weights)}, chunk_size=4, progress=False,
+                          flow_fn=flow_fn)
+    assert again["chunks_computed"] == 0
+    weights.write_bytes(b"new")
+    with caplog.at_level(logging.WARNING, logger="pipeline.flowstore"):
+        summary = compute_store(store, variants, "toy", {"checkpoint": str(weights)}, chunk_size=4, progress=False,
+                                flow_fn=flow_fn)
+    assert summary["groups"]["00_d1"]["status"] == "recomputed" and "params_files_sha256 changed" in caplog.text
+
+
 def test_changed_params_or_source_recompute_the_group(tmp_path, frames, caplog):
     store = str(tmp_path / "toy.zarr")
     variants = variants_for(frames, steps=(1,))

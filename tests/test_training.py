@@ -19,7 +19,7 @@ from pipeline.flowstore import open_flow_group
 from pipeline.geometry import pose_to_target, target_to_pose, trajectory_from_targets
 from pipeline.predict import Predictor, predict_targets, predict_to_file, predict_trajectory
 from pipeline.training import (
-    ChunkLoader, TrainConfig, batch_transform, load_checkpoint, open_sources, prefetch, split_chunks, train,
+    ChunkLoader, TrainConfig, batch_transform, data_identity, load_checkpoint, open_sources, prefetch, split_chunks, train,
 )
 
 H, W = 40, 56  # the smallest round size both networks accept
@@ -203,9 +203,11 @@ def test_log_csv_and_checkpoint_contents(store, tmp_path):
     state = load_checkpoint(tmp_path / "run" / "model.pt")
     assert state["arch"] == "lsvo" and state["input_shape"] == [2, H, W] and state["output_size"] == 7
     assert (state["encoding"], state["flow_scale"], state["rotation"], state["epoch"]) == ("raw", 0.1, "quaternion", 3)
-    assert state["config_hash"] == config.digest([(store, "00_d1"), (store, "01_d1")])
-    assert state["config_hash"] == dataclasses.replace(config, epochs=9).digest([(store, "00_d1"), (store, "01_d1")])
-    assert state["config_hash"] != dataclasses.replace(config, lr=1).digest([(store, "00_d1"), (store, "01_d1")])
+    sources = [(store, "00_d1"), (store, "01_d1")]
+    data = data_identity(open_sources(sources))
+    assert state["config_hash"] == config.digest(sources, data)
+    assert state["config_hash"] == dataclasses.replace(config, epochs=9).digest(sources, data)
+    assert state["config_hash"] != dataclasses.replace(config, lr=1).digest(sources, data)
     assert {"optimizer", "scaler", "rng", "history"} <= state.keys()
 
 

@@ -47,6 +47,28 @@ def dense_relu(n_in: int, n_out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(n_in, n_out), nn.ReLU(inplace=True))
 
 
+class PoseHead(nn.Linear):
+    """The last dense layer, regressing the pose target around the training set's statistics.
+
+    pose = mean + scale * (W x + b): `mean` and `scale` (buffers, saved with the weights) are set
+    by training to the per-component mean and standard deviation of the training targets, so an
+    untrained network starts at the constant-velocity answer and every component (metres and
+    radians alike) is learned at a comparable rate. The loss is still on the pose itself.
+    """
+
+    def __init__(self, n_in: int, n_out: int):
+        super().__init__(n_in, n_out)
+        self.register_buffer("mean", torch.zeros(n_out))
+        self.register_buffer("scale", torch.ones(n_out))
+
+    def set_target_statistics(self, mean: torch.Tensor, scale: torch.Tensor) -> None:
+        self.mean.copy_(mean)
+        self.scale.copy_(scale)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.mean + self.scale * super().forward(x)
+
+
 def glorot_init(model: nn.Module) -> None:
     """Keras defaults: Glorot-uniform weights, zero biases, for every conv and dense layer."""
     for module in model.modules():
@@ -73,7 +95,7 @@ class LSVO(nn.Module):
         self.concat = FlattenConcat()
         self.fc1 = dense_relu(64 * h3 * w3 + 64 * (h3 // 2) * (w3 // 2), 1000)
         self.fc2 = dense_relu(1000, 1000)
-        self.pose = nn.Linear(1000, output_size)
+        self.pose = PoseHead(1000, output_size)
         self.upconv1 = nn.ConvTranspose2d(64, 6, 3, stride=4, padding=1)
         self.upconv2 = nn.ConvTranspose2d(6, channels, 1, stride=2)
         glorot_init(self)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from pipeline.models.lsvo import FlattenConcat, conv_out, conv_relu, dense_relu, glorot_init
+from pipeline.models.lsvo import FlattenConcat, PoseHead, conv_out, conv_relu, dense_relu, glorot_init
 
 
 class STVO(nn.Module):
@@ -34,7 +34,7 @@ class STVO(nn.Module):
         self.pool2 = nn.MaxPool2d(2)
         self.concat = FlattenConcat()
         self.fc1 = dense_relu(64 * h1 * w1 + 20 * h2 * w2, 1000)
-        self.pose = nn.Linear(1000, output_size)
+        self.pose = PoseHead(1000, output_size)
         glorot_init(self)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
