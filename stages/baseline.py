@@ -24,6 +24,7 @@ from stages.common import log, progress_bar
 from stages.prepare import open_sequences
 
 TEST_VARIANTS = ("d1", "d2", "d2blur")
+WALL_TIME_STATS = ("seconds", "ms_per_frame")  # left out of status.json so that reruns give identical files
 
 
 def mean_training_target(params: Params, step: int) -> np.ndarray:
@@ -63,7 +64,8 @@ def run(params: Params) -> None:
                     transform = partial(gaussian_blur, radius=round(radius)) if variant == "d2blur" else None
                     result = run_variant(sequence, frames, transform, scale=options["scale"],
                                          camera_height=float(options["camera_height"]))
-                    status[group] = {"failed": result.failed, "reason": result.reason, "stats": result.stats}
+                    stats = {k: v for k, v in result.stats.items() if k not in WALL_TIME_STATS}
+                    status[group] = {"failed": result.failed, "reason": result.reason, "stats": stats}
                     if not result.failed:
                         write_poses(out / "geometric" / f"{group}.txt", result.poses)
                     log.info("geometric VO %s: %s", group, f"fail ({result.reason})" if result.failed else "ok")

@@ -46,7 +46,7 @@ def make_project(target: Path) -> Path:
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
                            text=True, check=True).stdout.split()
     for name in files:
-        if name.startswith("data/") or not (ROOT / name).is_file():
+        if name.startswith("data/") or name == "dvc.lock" or not (ROOT / name).is_file():
             continue
         (target / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / name, target / name)
@@ -69,10 +69,15 @@ def repro(project: Path, *args: str) -> list[str]:
 
 
 def outputs(project: Path) -> dict:
-    """Output hashes from dvc.lock: the fingerprint of a run (training logs hold wall times: left out)."""
+    """Output hashes from dvc.lock: the fingerprint of a run.
+
+    Left out: data/models (training logs and checkpoints hold wall times) and the FlowNet stores, whose
+    attributes record the sha256 of the FlowNet weights: CPU pretraining is not bit-identical across
+    processes, but its flow is identical after the int16 quantisation, and so is everything downstream.
+    """
     lock = yaml.safe_load((project / "dvc.lock").read_text())["stages"]
     return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])
-            if not o["path"].startswith("data/models/")}
+            if not o["path"].startswith(("data/models/", "data/flow/synthetic/flownet/"))}
 
 
 @pytest.fixture(scope="module")
