@@ -49,3 +49,13 @@ def sha256_file(path: str | os.PathLike, block: int = 1 << 20) -> str:
         while chunk := f.read(block):
             digest.update(chunk)
     return digest.hexdigest()
+
+
+def save_torch(path: str | os.PathLike, obj: object) -> None:
+    """torch.save `obj` atomically. Written through a file object: torch names the archive inside the
+    file after the file it is given, so saving to the temporary name would make the bytes differ
+    from run to run (the name holds the pid)."""
+    import torch
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        torch.save(obj, handle)

@@ -36,7 +36,7 @@ import torch
 from pipeline import geometry
 from pipeline.errors import InputError
 from pipeline.geometry import Rotation
-from pipeline.io import atomic_path
+from pipeline.io import atomic_path, save_torch
 from pipeline.models import (
     DEFAULT_COLOR_MAX_NORM, DEFAULT_FLOW_SCALE, Arch, Encoding, build_model, input_channels, prepare_input,
 )
@@ -453,8 +453,7 @@ def _set_rng_states(states: dict) -> None:
 
 def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
     """torch.save `state` atomically (a crash leaves the previous checkpoint)."""
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    save_torch(path, state)
 
 
 CHECKPOINT_KEYS = (

@@ -69,15 +69,10 @@ def repro(project: Path, *args: str) -> list[str]:
 
 
 def outputs(project: Path) -> dict:
-    """Output hashes from dvc.lock: the fingerprint of a run.
-
-    Left out: data/models (training logs and checkpoints hold wall times) and the FlowNet stores, whose
-    attributes record the sha256 of the FlowNet weights: CPU pretraining is not bit-identical across
-    processes, but its flow is identical after the int16 quantisation, and so is everything downstream.
-    """
+    """Output hashes from dvc.lock: the fingerprint of a run (training logs hold wall times: left out)."""
     lock = yaml.safe_load((project / "dvc.lock").read_text())["stages"]
     return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])
-            if not o["path"].startswith(("data/models/", "data/flow/synthetic/flownet/"))}
+            if not o["path"].startswith("data/models/") or o["path"].endswith("flownet.pt")}
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from pipeline.errors import InputError
-from pipeline.io import atomic_path, sha256_file
+from pipeline.io import save_torch, sha256_file
 
 from .networks import DIV_FLOW, FlowNetBase, Layout, build_flownet
 
@@ -101,8 +101,7 @@ def read_torch_file(path: Path) -> dict:
 
 def save_checkpoint(path: Path, checkpoint: dict) -> None:
     """Write any checkpoint dict atomically (temporary name, then rename)."""
-    with atomic_path(path) as tmp:
-        torch.save(checkpoint, tmp)
+    save_torch(path, checkpoint)
 
 
 def make_checkpoint(
