@@ -42,6 +42,13 @@ def remove_path(path: Path) -> None:
         path.unlink()
 
 
+def interactive() -> bool:
+    """Whether a person is watching: stderr is a terminal and CI is not set (progress bars only then)."""
+    import sys
+
+    return os.environ.get("CI", "").lower() in ("", "0", "false", "no") and sys.stderr.isatty()
+
+
 def sha256_file(path: str | os.PathLike, block: int = 1 << 20) -> str:
     """Hex sha256 of a file's bytes, read in blocks."""
     digest = hashlib.sha256()

@@ -23,7 +23,6 @@ import logging
 import math
 import os
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -36,7 +35,7 @@ import torch
 from pipeline import geometry
 from pipeline.errors import InputError
 from pipeline.geometry import Rotation
-from pipeline.io import atomic_path, save_torch
+from pipeline.io import atomic_path, interactive, save_torch
 from pipeline.models import (
     DEFAULT_COLOR_MAX_NORM, DEFAULT_FLOW_SCALE, Arch, Encoding, build_model, input_channels, prepare_input,
 )
@@ -352,7 +351,7 @@ def train(
             log.info("%s: resuming after epoch %d", path, state["epoch"])
         else:
             log.warning("%s: written with another configuration; training afresh", path)
-    show = _show_progress(progress)
+    show = interactive() if progress is None else progress
     for epoch in range(len(history), config.epochs):
         began = time.perf_counter()
         model.train()
@@ -415,12 +414,6 @@ def _run_epoch(
                 sums[key] += float(terms[key].detach()) * len(x)
             advance(" ".join(f"{k} {sums[k] / seen:.4g}" for k in LOSS_KEYS))
     return {k: v / max(seen, 1) for k, v in sums.items()}
-
-
-def _show_progress(progress: bool | None) -> bool:
-    if progress is not None:
-        return progress
-    return os.environ.get("CI", "").lower() not in ("1", "true", "yes") and sys.stderr.isatty()
 
 
 @contextlib.contextmanager

@@ -6,10 +6,11 @@ import json
 import logging
 import os
 import resource
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+
+from pipeline.io import interactive
 
 log = logging.getLogger("lsvo")
 
@@ -21,7 +22,7 @@ ARCHS = ("stvo", "lsvo")
 
 def quiet() -> bool:
     """No progress bars under CI or without a terminal."""
-    return bool(os.environ.get("CI")) or not sys.stderr.isatty()
+    return not interactive()
 
 
 def setup_logging(verbose: bool = False) -> None:

@@ -32,7 +32,6 @@ import posixpath
 import re
 import shutil
 import stat
-import sys
 import tarfile
 import time
 import urllib.error
@@ -44,7 +43,7 @@ from pathlib import Path, PurePosixPath
 from pipeline.datasets import kitti
 from pipeline.datasets.sequence import check_image_end, read_image
 from pipeline.errors import InputError
-from pipeline.io import atomic_path, remove_path, sha256_file
+from pipeline.io import atomic_path, interactive, remove_path, sha256_file
 
 KITTI_BASE_URL = "https://s3.eu-central-1.amazonaws.com/avg-kitti/"
 # part -> (archive name, size as published); listed in extraction order: the calib archive's
@@ -71,7 +70,7 @@ class _Interrupted(Exception):
 
 def progress_enabled(requested: bool) -> bool:
     """Progress bars only for a person watching: never with CI=true or when stderr is not a TTY."""
-    return requested and os.environ.get("CI", "").lower() not in {"true", "1"} and sys.stderr.isatty()
+    return requested and interactive()
 
 
 @contextlib.contextmanager

@@ -10,8 +10,6 @@ format (`checkpoints.make_checkpoint`, source "pretrained", clement normalisatio
 """
 
 import logging
-import os
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -23,6 +21,7 @@ from tqdm import tqdm
 
 from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
+from pipeline.io import interactive
 
 from . import default_device, infer_flow
 from .checkpoints import NORMALISATIONS, read_torch_file, checkpoint_info, make_checkpoint, save_checkpoint
@@ -124,10 +123,6 @@ def resume_path(out: Path) -> Path:
     return out.with_name(out.stem + ".resume.pt")
 
 
-def _show_progress() -> bool:
-    return sys.stderr.isatty() and os.environ.get("CI", "").lower() != "true"
-
-
 def pretrain(
     out: str | Path,
     variant: str = "S",
@@ -203,7 +198,7 @@ def pretrain(
         })
 
     model.train()
-    show = _show_progress() if progress is None else progress
+    show = interactive() if progress is None else progress
     with tqdm(total=steps, initial=min(step, steps), disable=not show, desc=f"pretrain FlowNet{variant}") as bar:
         while step < steps:
             x, target, valid = _batch(
