@@ -6,9 +6,11 @@ smooth random flow. Measured, each the best of `--repeats` runs (the machine is 
 - inference: ms/sample of the network alone, plain eager (contiguous, no_grad: the reference) and
   as `Predictor` runs it (channels-last, inference mode) at batch 32 and 128, and of
   `Predictor.targets` reading the store (loader in the loop, checkpoint loaded beforehand);
-- training: samples/s of plain eager steps on an in-memory batch (the reference) and of warm
-  `train()` epochs (loader in the loop, Adam, batch 32; the epoch time excludes the checkpoint
-  write), and the raw loader's margin over the latter (must be >= 5x).
+- training: samples/s of plain eager steps on an in-memory batch (the reference: default Adam,
+  contiguous) and of warm `train()` epochs (loader in the loop, fused Adam, channels-last, batch
+  32; the epoch time excludes the checkpoint write) in float32 and with `amp` (bf16 autocast where
+  the CPU has native bf16, else float32 again), and the raw loader's margin over the float32 rate
+  (must be >= 5x).
 
     .venv/bin/python -m benchmarks.bench_models [--repeats 2] [--pairs 128] [--threads N]
 
@@ -35,7 +37,9 @@ from pipeline.io import atomic_path
 from pipeline.models import build_model
 from pipeline.models.losses import total_loss
 from pipeline.predict import Predictor
-from pipeline.training import ChunkLoader, TrainConfig, batch_transform, physical_cores, split_chunks, train
+from pipeline.training import (
+    ChunkLoader, TrainConfig, autocast_dtype, batch_transform, physical_cores, split_chunks, train,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "models.json"
@@ -103,10 +107,11 @@ def plain_training_rate(arch: str, repeats: int) -> float:
     return 32 / best(step, repeats + 1)
 
 
-def training_rate(store: str, arch: str, pairs: int, repeats: int, threads: int, folder: Path) -> float:
+def training_rate(store: str, arch: str, pairs: int, repeats: int, threads: int, folder: Path,
+                  amp: bool) -> float:
     """samples/s of warm `train()` epochs (the best after the first; loader in the loop, without the
-    checkpoint write)."""
-    config = TrainConfig(arch=arch, epochs=repeats + 1, batch_size=32)
+    checkpoint write), in float32 or with mixed precision (`amp`: bf16 autocast on a CPU with AMX)."""
+    config = TrainConfig(arch=arch, epochs=repeats + 1, batch_size=32, amp=amp)
     history = train([(store, "00_d1")], folder / arch, config, num_threads=threads, progress=False, resume=False)
     return pairs / min(row["seconds"] for row in history[1:])
 
@@ -119,6 +124,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     load_before = os.getloadavg()
+    amp_name = str(autocast_dtype(torch.device("cpu"))).removeprefix("torch.")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -126,7 +132,8 @@ def main() -> None:
         loader = {enc: loader_rate(store, enc, args.repeats) for enc in ("raw", "color")}
         torch.manual_seed(0)
         for arch in ("stvo", "lsvo"):
-            train_rate = training_rate(store, arch, args.pairs, args.repeats, args.threads, folder)
+            amp_rate = training_rate(store, arch, args.pairs, args.repeats, args.threads, folder, amp=True)
+            train_rate = training_rate(store, arch, args.pairs, args.repeats, args.threads, folder, amp=False)
             predictor = Predictor.load(folder / arch / "model.pt", "cpu")
             predict_s = best(lambda: predictor.targets(store, "00_d1", 128), args.repeats)
             rows.append({
@@ -137,10 +144,12 @@ def main() -> None:
                 "predict_ms_per_sample": 1e3 * predict_s / args.pairs,
                 "train_plain_samples_per_s": plain_training_rate(arch, args.repeats),
                 "train_samples_per_s": train_rate,
+                "train_amp_samples_per_s": amp_rate,
                 "loader_over_train_raw": loader["raw"] / train_rate,
             })
     result = {
         "machine": {"cpus": os.cpu_count(), "threads": args.threads, "torch": torch.__version__,
+                    "amp_dtype": amp_name,
                     "python": platform.python_version(), "load_before": load_before, "load_after": os.getloadavg()},
         "pairs": args.pairs, "repeats": args.repeats, "input": [2, *HW],
         "loader_samples_per_s": loader, "models": rows,
@@ -149,6 +158,7 @@ def main() -> None:
     columns = [("infer_ms_per_sample_b32_plain", "infer b32 plain ms"), ("infer_ms_per_sample_b32", "infer b32 ms"),
                ("infer_ms_per_sample_b128", "infer b128 ms"), ("predict_ms_per_sample", "predict ms"),
                ("train_plain_samples_per_s", "train plain /s"), ("train_samples_per_s", "train /s"),
+               ("train_amp_samples_per_s", f"train {amp_name} /s"),
                ("loader_over_train_raw", "loader/train")]
     print("  ".join(["arch", *(title for _, title in columns)]))
     for r in rows:

@@ -211,7 +211,7 @@ def print_tables(result: dict) -> None:
     d = result["data"]
     print(f"real flow: {d['frames']} at {d['size'][1]}x{d['size'][0]}; DIS |flow| mean {d['dis_mean_abs_px']:.2f} px, "
           f"max {d['dis_max_abs_px']:.1f} px; {result['machine']}")
-    print(f"\ncodecs on the d1 DIS flow, 64-pair chunks (ratio vs the stored dtype's raw bytes, then vs float32)")
+    print("\ncodecs on the d1 DIS flow, 64-pair chunks (ratio vs the stored dtype's raw bytes, then vs float32)")
     print(f"{'codec':<26}{'ratio':>6}{'vs f32':>7}{'MB':>6}{'write ms/pair':>15}{'read ms/pair':>14}{'max err px':>11}")
     for name, r in result["codecs"].items():
         print(f"{name:<26}{r['ratio']:6.2f}{r['ratio_vs_float32']:7.2f}{r['MB']:6.1f}{r['write_cpu_ms_per_pair']:15.3f}"

@@ -294,6 +294,26 @@ def physical_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def autocast_dtype(device: torch.device) -> torch.dtype | None:
+    """The mixed-precision compute type of `device`: float16 on CUDA (with a grad scaler), bfloat16
+    on a CPU with native bf16 matrix units (AMX or AVX512-BF16: about 2x faster LS-VO training on
+    2 cores), None (float32) elsewhere, where emulated half precision would be slower."""
+    if device.type == "cuda":
+        return torch.float16
+    if device.type == "cpu" and cpu_has_native_bf16():
+        return torch.bfloat16
+    return None
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU advertises AMX-BF16 or AVX512-BF16 (Linux /proc/cpuinfo; False elsewhere)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
 def train(
     sources: Sequence[tuple[str, str]],
     out_dir: str | os.PathLike,
@@ -306,7 +326,8 @@ def train(
 ) -> list[dict]:
     """Train on the (store, group) `sources`; writes out_dir/model.pt and out_dir/log.csv.
 
-    device: None picks CUDA when present (then with mixed precision if config.amp), else CPU.
+    device: None picks CUDA when present, else CPU; config.amp trains in mixed precision where the
+    device computes in half precision natively (`autocast_dtype`).
     num_threads: torch CPU threads, default all physical cores. progress: None shows a bar only
     on a terminal outside CI. resume: continue from out_dir/model.pt when it was written with the
     same configuration (`TrainConfig.digest`); a different configuration starts afresh.
@@ -314,7 +335,7 @@ def train(
     """
     torch.set_num_threads(num_threads or physical_cores())
     device_ = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    amp = config.amp and device_.type == "cuda"
+    amp = autocast_dtype(device_) if config.amp else None
     groups = open_sources(sources)
     names = [group for _, group in sources]
     train_chunks, val_chunks = split_chunks(groups, names, config.val_sequences, config.val_fraction, config.seed)
@@ -330,9 +351,9 @@ def train(
     model = build_model(config.arch, (height, width), input_shape[0], output_size)
     mean, scale = target_statistics(groups, train_chunks, config.rotation)
     model.pose.set_target_statistics(torch.from_numpy(mean), torch.from_numpy(scale))
-    model = model.to(device_)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
-    scaler = torch.amp.GradScaler(device_.type, enabled=amp)
+    model = model.to(device_, memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
+    scaler = torch.amp.GradScaler(device_.type, enabled=amp == torch.float16)
     losses = dict(pose_kind=config.pose_loss, beta=config.beta, flow_kind=config.flow_loss,
                   flow_weight=config.flow_weight)
 
@@ -389,7 +410,7 @@ def _run_epoch(
     total: int,
     losses: dict,
     device: torch.device,
-    amp: bool,
+    amp: torch.dtype | None,
     label: str,
     show: bool,
     optimizer: torch.optim.Optimizer | None = None,
@@ -400,8 +421,9 @@ def _run_epoch(
     seen = 0
     with _progress_bar(show, label, total) as advance:
         for x, y in batches:
-            x, y = x.to(device, non_blocking=True), y.to(device, non_blocking=True)
-            with torch.autocast(device.type, dtype=torch.float16, enabled=amp):
+            x = x.to(device, non_blocking=True, memory_format=torch.channels_last)
+            y = y.to(device, non_blocking=True)
+            with torch.autocast(device.type, dtype=amp, enabled=amp is not None):
                 pose, recon = model(x)
             terms = total_loss(pose, y, recon, x, **losses)
             if optimizer is not None:

@@ -81,6 +81,49 @@ def test_decoder_only_writes_the_even_grid():
     assert torch.equal(recon[:, :, :, 1::2].flatten(2), bias.expand(1, 2, 40 * 28))
 
 
+@pytest.mark.parametrize("hw, size", [((47, 150), (94, 300)), ((5, 7), (9, 14)), ((5, 7), None)])
+def test_pointwise_transposed_conv_equals_torch_layer(hw, size):
+    """The scatter form of upconv2 gives nn.ConvTranspose2d's values and gradients, in both layouts."""
+    from torch import nn
+
+    from pipeline.models.lsvo import PointwiseTransposedConv
+
+    torch.manual_seed(0)
+    ours = PointwiseTransposedConv(6, 2, stride=2)
+    reference = nn.ConvTranspose2d(6, 2, 1, stride=2)
+    reference.load_state_dict(ours.state_dict())
+    x = torch.randn(3, 6, *hw, requires_grad=True)
+    expected = reference(x, output_size=size)
+    (grad_x,) = torch.autograd.grad(expected.square().sum(), x)
+    for layout in (torch.contiguous_format, torch.channels_last):
+        xl = x.detach().contiguous(memory_format=layout).requires_grad_()
+        got = ours(xl, output_size=size)
+        torch.testing.assert_close(got, expected, rtol=0, atol=1e-6)
+        torch.testing.assert_close(torch.autograd.grad(got.square().sum(), xl)[0], grad_x)
+    with pytest.raises(ValueError, match="does not fit"):
+        ours(x, output_size=(hw[0] * 2 + 1, hw[1] * 2))
+
+
+def test_lsvo_trains_channels_last():
+    """A training step in the layout `train` uses (channels-last, fused Adam) runs and matches the
+    contiguous step: the torch 2.13 heap bug of a 1x1 strided transposed convolution is avoided."""
+    torch.manual_seed(0)
+    x, y = torch.randn(4, 2, 40, 56), torch.randn(4, 6)
+    results = []
+    for layout in (torch.contiguous_format, torch.channels_last):
+        torch.manual_seed(1)
+        model = build_model("lsvo", (40, 56), 2).to(memory_format=layout)
+        optimizer = torch.optim.Adam(model.parameters(), lr=1e-3, fused=True)
+        for _ in range(2):
+            pose, recon = model(x.contiguous(memory_format=layout))
+            loss = (pose - y).square().mean() + (recon - x).square().mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        results.append(model(x)[0].detach())
+    torch.testing.assert_close(results[0], results[1], rtol=1e-4, atol=1e-5)
+
+
 def test_glorot_init_is_seeded():
     torch.manual_seed(3)
     a = build_model("stvo", (40, 56))

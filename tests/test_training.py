@@ -19,7 +19,8 @@ from pipeline.flowstore import open_flow_group
 from pipeline.geometry import pose_to_target, target_to_pose, trajectory_from_targets
 from pipeline.predict import Predictor, predict_targets, predict_to_file, predict_trajectory
 from pipeline.training import (
-    ChunkLoader, TrainConfig, batch_transform, data_identity, load_checkpoint, open_sources, prefetch, split_chunks, train,
+    ChunkLoader, TrainConfig, batch_transform, cpu_has_native_bf16, data_identity, load_checkpoint, open_sources,
+    prefetch, split_chunks, train,
 )
 
 H, W = 40, 56  # the smallest round size both networks accept
@@ -307,3 +308,26 @@ def test_colour_encoding_trains_and_predicts(store, tmp_path):
     assert predictor.state["input_shape"] == [3, H, W] and predictor.state["color_max_norm"] == 4.0
     assert predictor.model.conv1[0].in_channels == 3 and "optimizer" not in predictor.state
     assert predict_trajectory(tmp_path / "colour" / "model.pt", store, "01_d1").shape == (11, 4, 4)
+
+
+def test_mixed_precision_type_per_device(monkeypatch):
+    """float16 on CUDA; bf16 only on a CPU with native bf16 units (emulated bf16 would be slower)."""
+    from pipeline import training
+
+    assert training.autocast_dtype(torch.device("cuda")) == torch.float16
+    monkeypatch.setattr(training, "cpu_has_native_bf16", lambda: True)
+    assert training.autocast_dtype(torch.device("cpu")) == torch.bfloat16
+    monkeypatch.setattr(training, "cpu_has_native_bf16", lambda: False)
+    assert training.autocast_dtype(torch.device("cpu")) is None
+
+
+def test_float32_and_mixed_precision_training_agree_closely(store, tmp_path):
+    """bf16 autocast changes roundings, not the result: one epoch each, the losses within 5 %."""
+    if not cpu_has_native_bf16():
+        pytest.skip("this CPU has no native bf16: amp trains in float32 here")
+    rows = {}
+    for amp in (False, True):
+        config = TrainConfig(arch="stvo", epochs=1, batch_size=8, amp=amp, flow_scale=0.1)
+        rows[amp] = train([(store, "00_d1")], tmp_path / str(amp), config, progress=False)[0]
+    assert rows[True]["train_loss"] == pytest.approx(rows[False]["train_loss"], rel=0.05)
+

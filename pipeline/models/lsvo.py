@@ -23,6 +23,8 @@ Glorot-uniform with zero biases, as in the published (Keras) code.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import nn
 
@@ -97,7 +99,7 @@ class LSVO(nn.Module):
         self.fc2 = dense_relu(1000, 1000)
         self.pose = PoseHead(1000, output_size)
         self.upconv1 = nn.ConvTranspose2d(64, 6, 3, stride=4, padding=1)
-        self.upconv2 = nn.ConvTranspose2d(6, channels, 1, stride=2)
+        self.upconv2 = PointwiseTransposedConv(6, channels, stride=2)
         glorot_init(self)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -107,3 +109,25 @@ class LSVO(nn.Module):
         pose = self.pose(self.fc2(self.fc1(self.concat(c3, self.pool4(latent)))))
         up = torch.relu(self.upconv1(latent, output_size=c1.shape[-2:]))
         return pose, self.upconv2(up, output_size=x.shape[-2:])
+
+
+
+class PointwiseTransposedConv(nn.ConvTranspose2d):
+    """A 1x1 strided transposed convolution computed as a scatter: the bias everywhere plus W x at
+    every stride-th pixel. The same values as nn.ConvTranspose2d; computed this way because torch
+    2.13's CPU backward of that layer corrupts the heap on channels-last tensors, the layout
+    training runs in."""
+
+    def __init__(self, c_in: int, c_out: int, stride: int):
+        super().__init__(c_in, c_out, 1, stride=stride)
+
+    def forward(self, x: torch.Tensor, output_size: Sequence[int] | None = None) -> torch.Tensor:
+        """(B, C, h, w) -> (B, C', *output_size); default output (h - 1) * stride + 1 like the parent."""
+        sy, sx = self.stride
+        h, w = x.shape[2:]
+        size = tuple(output_size[-2:]) if output_size is not None else (sy * (h - 1) + 1, sx * (w - 1) + 1)
+        if not (sy * (h - 1) < size[0] <= sy * h and sx * (w - 1) < size[1] <= sx * w):
+            raise ValueError(f"output size {size} does not fit a stride {self.stride} upsampling of {(h, w)}")
+        out = self.bias.view(1, -1, 1, 1).expand(x.shape[0], -1, *size).clone()
+        out[:, :, ::sy, ::sx] += torch.einsum("bchw,cd->bdhw", x, self.weight[:, :, 0, 0])
+        return out
