@@ -63,7 +63,7 @@ flow:
   dtype: int16            # int16 (fixed point, 0.01 px, Blosc lz4: 3.7x smaller) | float16
   scheduler: null         # null = local threads; "processes"; or a Dask scheduler address tcp://host:port
   bf:
-    preset: synthetic     # pipeline (general) | synthetic (tuned on the synthetic world) | opencv (OpenCV's CUDA values)
+    preset: pipeline      # pipeline (ours, measured: brox.PIPELINE_PRESET) | opencv (OpenCV's CUDA values)
     batch_size: 32
   dis:
     preset: medium

@@ -2,8 +2,9 @@
 
 Accuracy: end-point error against the real Middlebury stereo pair shipped with scikit-image
 (``skimage.data.stereo_motorcycle``: flow left -> right is minus the disparity, v = 0), and against
-the synthetic world's ground-truth flow when ``data/raw/synthetic`` exists.
-Speed: milliseconds per pair at batch sizes 1 and 16 (best of a few repeats: the machine is shared).
+the synthetic world's ground-truth flow at steps 1-3 on its training (00-07, 24 pairs a step) and
+test (08-10, 24 pairs a step) sequences, when the pipeline has rendered and prepared them.
+Speed: milliseconds per pair at batch sizes 1 and 64 (best of a few repeats: the machine is shared).
 
 Run from the project root: ``python -m benchmarks.bench_flow``; prints a table and writes
 ``benchmarks/results/flow.json``.
@@ -26,9 +27,10 @@ from pipeline.io import atomic_path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "flow.json"
 SYNTHETIC = ROOT / "data" / "raw" / "synthetic"
+FRAMES = ROOT / "data" / "frames" / "synthetic"
 SIZE = (94, 300)  # (height, width) of the pipeline's flow
 CASES = {  # name -> (method, params)
-    "bf-pipeline": ("bf", {"preset": "pipeline"}),
+    "bf": ("bf", {"preset": "pipeline"}),
     "bf-opencv": ("bf", {"preset": "opencv"}),
     "dis-medium": ("dis", {"preset": "medium"}),
     "farneback": ("farneback", {}),
@@ -60,27 +62,33 @@ def endpoint_error(flow: np.ndarray, truth: np.ndarray, valid: np.ndarray | None
     return float(err[np.broadcast_to(valid, err.shape)].mean() if valid is not None else err.mean())
 
 
-def synthetic_pairs(pairs_per_sequence: int = 4):
-    """Consecutive-frame pairs spread over the synthetic world's test sequences, at SIZE, with their
-    true flow: (first, second (N, H, W, 3) uint8 RGB, flow (N, 2, H, W), valid (N, H, W)), or None
-    when ``data/raw/synthetic`` has none of them."""
-    from pipeline.datasets.kitti import TEST_SEQUENCES, available_sequences, open_sequence
-    from pipeline.datasets.synthetic import sequence_gt_flow
+SPLITS = {"train": (3, ("00", "01", "02", "03", "04", "05", "06", "07")), "test": (8, ("08", "09", "10"))}
+STEPS = (1, 2, 3)
 
-    height, width = SIZE
-    found = [s for s in TEST_SEQUENCES if s in available_sequences(SYNTHETIC)]
+
+def synthetic_pairs(split: str, step: int):
+    """Pairs (i, i + step) spread evenly over the synthetic world's sequences of `split` (the pairs
+    per sequence and the sequences in SPLITS), read from the pipeline's 300x94 frame stores
+    (`data/frames/synthetic`, what the flow stage sees), with their true flow and validity:
+    (first, second (N, H, W, 3) uint8 RGB, flow (N, 2, H, W), valid (N, H, W)), or None without them."""
+    from pipeline.datasets.synthetic import sequence_gt_flow
+    from pipeline.frames import FrameStore
+
+    per_sequence, sequences = SPLITS[split]
+    found = [s for s in sequences if (FRAMES / f"{s}.h5").is_file() and (SYNTHETIC / "sequences" / s).is_dir()]
     if not found:
         return None
+    height, width = SIZE
     firsts, seconds, flows, valids = [], [], [], []
     for name in found:
-        paths = open_sequence(SYNTHETIC, name).image_paths
-        for i in np.linspace(0, len(paths) - 2, pairs_per_sequence).astype(int):
-            for frames, path in ((firsts, paths[i]), (seconds, paths[i + 1])):
-                image = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-                frames.append(cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA))
-            flow, valid = sequence_gt_flow(SYNTHETIC, name, int(i), int(i) + 1, width, height)
-            flows.append(flow)
-            valids.append(valid)
+        with FrameStore(FRAMES / f"{name}.h5") as store:
+            for i in np.linspace(0, len(store) - 1 - step, per_sequence).astype(int):
+                first, second = store.read([i, i + step])
+                firsts.append(first)
+                seconds.append(second)
+                flow, valid = sequence_gt_flow(SYNTHETIC, name, int(i), int(i) + step, width, height)
+                flows.append(flow)
+                valids.append(valid)
     return np.stack(firsts), np.stack(seconds), np.stack(flows), np.stack(valids)
 
 
@@ -95,16 +103,17 @@ def time_per_pair(method: str, params: dict, first: np.ndarray, second: np.ndarr
     return 1e3 * best / len(first)
 
 
-def run(batch_sizes: tuple[int, ...] = (1, 16)) -> dict:
+def run(batch_sizes: tuple[int, ...] = (1, 64)) -> dict:
     first, second, truth, valid = motorcycle_pair()
     results = {"size": list(SIZE), "machine": _machine(), "cases": {}}
-    synthetic = synthetic_pairs()
+    synthetic = {(split, step): synthetic_pairs(split, step) for split in SPLITS for step in STEPS}
     for name, (method, params) in CASES.items():
         row = {"method": method, "params": params}
         row["motorcycle_epe"] = endpoint_error(compute_flow(first, second, method, **params)[0], truth, valid)
-        if synthetic is not None:
-            a, b, flows, masks = synthetic
-            row["synthetic_epe"] = endpoint_error(compute_flow(a, b, method, **params), flows, masks)
+        for (split, step), pairs in synthetic.items():
+            if pairs is not None:
+                a, b, flows, masks = pairs
+                row[f"{split}_epe_step{step}"] = endpoint_error(compute_flow(a, b, method, **params), flows, masks)
         for size in batch_sizes:
             row[f"ms_per_pair_b{size}"] = time_per_pair(method, params, np.repeat(first, size, 0),
                                                         np.repeat(second, size, 0))
@@ -122,9 +131,9 @@ def _machine() -> dict:
 def print_table(results: dict) -> None:
     cases = results["cases"]
     columns = [c for c in next(iter(cases.values())) if c not in ("method", "params")]
-    print(f"{'case':<13}" + "".join(f"{c:>20}" for c in columns))
+    print(f"{'case':<11}" + "".join(f"{c:>17}" for c in columns))
     for name, row in cases.items():
-        print(f"{name:<13}" + "".join(f"{row[c]:>20.2f}" for c in columns))
+        print(f"{name:<11}" + "".join(f"{row[c]:>17.2f}" for c in columns))
     print(f"machine: {results['machine']}")
 
 

@@ -5,8 +5,8 @@ and solver (NCV ``NCVBroxOpticalFlow.cu``), which differ from the paper's text:
 
 - grey 0..1 input, optional pre-smoothing (none in OpenCV); a pyramid made by box-filter
   (area) downsampling of the previous level, sides ``ceil(size * scale**k)``, until a side is
-  <= ``min_size``; one warp per level: I1 and its derivatives are sampled bilinearly at
-  (x + u, y + v) with mirrored borders;
+  <= ``min_size``; one warp per level (``warps``): I1 and its derivatives are sampled bilinearly
+  at (x + u, y + v) with mirrored borders;
 - derivatives with the 5-tap kernel [1, -8, 0, 8, -1] / 12 of the unwarped images;
 - one robust function sqrt(s^2 + eps) over brightness plus gamma times gradient constancy,
   linearised in the increment (du, dv) and lagged for ``inner_iterations`` fixed-point steps;
@@ -14,9 +14,13 @@ and solver (NCV ``NCVBroxOpticalFlow.cu``), which differ from the paper's text:
 - flow starts at zero on the coarsest level; going finer it is resized bicubically and
   multiplied by 1 / scale.
 
-Two solvers for the per-level linear systems give the same flow: a pure-torch one (red-black SOR
-as two masked updates per sweep; used on CUDA) and a numba kernel fused over whole sweeps (the
-fast CPU path). Everything else (pyramid, derivatives, warp, prolongation) is shared torch code.
+Three optional departures, off in OpenCV's preset and on in the pipeline's (chosen by measurement,
+see PIPELINE_PRESET): a median filter of the flow after each level (``median_size``), no data term
+where the warped position leaves the image (``mask_outside``), and more warps per level.
+
+Two implementations compute the same flow: torch ops over the batch (red-black SOR as two masked
+updates per sweep; used on CUDA) and CPU kernels (numba: the level's warp, system and SOR fused in
+one call on a checkerboard-packed layout; OpenCV's median) running a whole pair per thread.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import contextlib
 import dataclasses
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -52,12 +56,17 @@ class BroxParams:
     max_levels: int = 150  # OpenCV's outer_iterations: a cap on the number of levels
     derivative_kernel: tuple[float, ...] = (1 / 12, -8 / 12, 0.0, 8 / 12, -1 / 12)
     presmooth_sigma: float = 0.0  # Gaussian pre-smoothing of the inputs (OpenCV: none)
+    warps: int = 1  # warps (re-linearisations) per level (OpenCV: 1)
+    mask_outside: bool = False  # no data term where (x + u, y + v) leaves the image (OpenCV: False)
+    median_size: int = 0  # median filter of the flow after each level, odd side (OpenCV: 0, none)
 
     def __post_init__(self) -> None:
         if not (self.alpha > 0 and self.gamma >= 0 and 0 < self.scale_factor < 1):
             raise ValueError(f"BroxParams: need alpha > 0, gamma >= 0, 0 < scale_factor < 1: {self}")
         if min(self.inner_iterations, self.solver_iterations, self.max_levels) < 1:
             raise ValueError(f"BroxParams: iteration counts and max_levels must be >= 1: {self}")
+        if self.median_size not in (0, 1, 3, 5):
+            raise ValueError(f"BroxParams: median_size must be 0 (none), 3 or 5, got {self.median_size}")
         if len(self.derivative_kernel) % 2 != 1:
             raise ValueError("BroxParams: derivative_kernel must have odd length")
 
@@ -65,22 +74,25 @@ class BroxParams:
 OPENCV_PRESET = BroxParams()
 """OpenCV's values: the reference the paper's numbers were made with."""
 
-PIPELINE_PRESET = BroxParams(scale_factor=0.93, omega=1.9, inner_iterations=3, solver_iterations=5)
-"""The pipeline's defaults, chosen by measurement (benchmarks/bench_flow.py, motorcycle pair at 300x94):
-a finer pyramid (0.93: 27 levels at 300x94) with fewer steps per level does about as many SOR updates as
-OpenCV's preset (the per-level work of 27 levels makes it about 1.7x slower) and lowers the EPE
-from 7.3 to 1.7 px. omega 1.9 instead of 1.99: with 1.99 the
-result is chaotic in float rounding (1e-6 noise on the input moves the flow by 0.36 px on average),
-so CPU and GPU runs would differ; at 1.9 the same noise moves it by 1e-4 px."""
+PIPELINE_PRESET = BroxParams(alpha=0.025, scale_factor=0.9, inner_iterations=3, solver_iterations=6, omega=1.9,
+                             presmooth_sigma=0.7, min_size=8, mask_outside=True, median_size=5)
+"""The pipeline's defaults, chosen by measurement (`benchmarks/bench_flow.py`) on pairs of the synthetic
+world's training sequences 00-07 at 300x94 (24 pairs per step), checked on its test sequences 08-10
+and on the real motorcycle stereo pair. End-point error at steps 1 / 2 / 3:
 
+    training sequences: 0.74 / 2.71 / 3.81 px   (DIS medium 0.89 / 2.82 / 4.15; OpenCV's preset 1.38 / 4.31 / 5.65)
+    test sequences:     0.53 / 1.30 / 2.07 px   (DIS medium 0.70 / 1.51 / 2.93; OpenCV's preset 0.92 / 2.40 / 4.23)
+    motorcycle pair:    1.05 px                 (DIS medium 1.59; OpenCV's preset 7.31)
 
-SYNTHETIC_PRESET = BroxParams(alpha=0.1, scale_factor=0.9, omega=1.9, presmooth_sigma=0.7)
-"""Tuned on pairs (steps 1-3) of the synthetic world's training sequences at 300x94: EPE on its test
-sequences 1.00 / 2.56 / 3.94 px at steps 1 / 2 / 3 against the pipeline preset's 1.50 / 3.46 / 4.56
-(both still above DIS medium's 0.85 / 1.99 / 3.12). Less smooth than the pipeline preset, so worse on
-the motorcycle pair (3.37 px); at about 45 ms a pair."""
+Three departures from OpenCV's model, each a field that OpenCV's preset leaves off: a 5x5 median of
+the flow after every level (Sun, Roth & Black 2010: the largest gain, and what lets alpha drop to
+0.025), no data term where the warped position leaves the image, and a pyramid down to 8 px
+(coarse enough for the 60-90 px flows of near facades at step 3). A finer pyramid (0.9: 25 levels
+at 300x94) with fewer steps per level (3 x 6) keeps it near 22 ms a pair on 2 cores. omega 1.9
+instead of 1.99: with 1.99 the result is chaotic in float rounding (1e-6 noise on the input moved
+the flow by 0.36 px on average), so CPU and GPU runs would differ."""
 
-PRESETS = {"pipeline": PIPELINE_PRESET, "opencv": OPENCV_PRESET, "synthetic": SYNTHETIC_PRESET}
+PRESETS = {"pipeline": PIPELINE_PRESET, "opencv": OPENCV_PRESET}
 
 
 def brox_params(preset: str | BroxParams = "pipeline", **overrides) -> BroxParams:
@@ -140,12 +152,26 @@ def _filter(x: torch.Tensor, kernel: torch.Tensor, dim: int) -> torch.Tensor:
     return F.conv2d(padded, weight).squeeze(1)
 
 
+def _gaussian_taps(sigma: float) -> np.ndarray:
+    """Normalised Gaussian taps of radius ceil(3 sigma) (float32); [1] (no smoothing) for sigma 0."""
+    if sigma <= 0:
+        return np.ones(1, np.float32)
+    taps = np.arange(-max(1, math.ceil(3 * sigma)), max(1, math.ceil(3 * sigma)) + 1, dtype=np.float32)
+    kernel = np.exp(-0.5 * (taps / np.float32(sigma)) ** 2)
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
 def _presmooth(images: torch.Tensor, sigma: float) -> torch.Tensor:
-    radius = max(1, math.ceil(3 * sigma))
-    taps = torch.arange(-radius, radius + 1, dtype=images.dtype, device=images.device)
-    kernel = torch.exp(-0.5 * (taps / sigma) ** 2)
-    kernel = kernel / kernel.sum()
+    kernel = torch.from_numpy(_gaussian_taps(sigma)).to(images.device, images.dtype)
     return _filter(_filter(images, kernel, 2), kernel, 1)
+
+
+def _median(x: torch.Tensor, size: int) -> torch.Tensor:
+    """size x size median of (B, H, W), replicated borders as cv2.medianBlur (Sun, Roth & Black's
+    flow denoising)."""
+    r = size // 2
+    padded = F.pad(x.unsqueeze(1), (r, r, r, r), mode="replicate").squeeze(1)
+    return padded.unfold(1, size, 1).unfold(2, size, 1).reshape(*x.shape, -1).median(dim=-1).values
 
 
 def _warp(stack: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -161,13 +187,21 @@ def _warp(stack: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor
 
 
 def _level_terms(i0: torch.Tensor, i1: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
-                 kernel: torch.Tensor) -> tuple[torch.Tensor, ...]:
-    """Warped data-term images of one level, each (B, H, W): Iz, Ix, Iy, Ixx, Ixy, Iyy, Ixz, Iyz."""
+                 kernel: torch.Tensor, mask_outside: bool) -> tuple[torch.Tensor, ...]:
+    """Warped data-term images of one level, each (B, H, W): Iz, Ix, Iy, Ixx, Ixy, Iyy, Ixz, Iyz;
+    all zero (no data term) where (x + u, y + v) is outside the image, with ``mask_outside``."""
     ix0, iy0 = _filter(i0, kernel, 2), _filter(i0, kernel, 1)
     ix, iy = _filter(i1, kernel, 2), _filter(i1, kernel, 1)
     stack = torch.stack((i1, ix, iy, _filter(ix, kernel, 2), _filter(iy, kernel, 2), _filter(iy, kernel, 1)), 1)
     w1, wx, wy, wxx, wxy, wyy = _warp(stack, u, v).unbind(1)
-    return w1 - i0, wx, wy, wxx, wxy, wyy, wx - ix0, wy - iy0
+    terms = (w1 - i0, wx, wy, wxx, wxy, wyy, wx - ix0, wy - iy0)
+    if mask_outside:
+        h, w = u.shape[-2:]
+        x = torch.arange(w, dtype=u.dtype, device=u.device) + u
+        y = torch.arange(h, dtype=u.dtype, device=u.device).view(-1, 1) + v
+        inside = ((x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)).to(u.dtype)
+        terms = tuple(t * inside for t in terms)
+    return terms
 
 
 # --- pure-torch solver -------------------------------------------------------------------------
@@ -228,7 +262,7 @@ def _neighbours(x, wl, wr, wu, wd):
 
 def _level_torch(i0, i1, u, v, kernel, p: BroxParams):
     """Increment (du, dv) of one level: lagged nonlinearity around red-black SOR, vectorised."""
-    terms = _level_terms(i0, i1, u, v, kernel)
+    terms = _level_terms(i0, i1, u, v, kernel, p.mask_outside)
     h, w = u.shape[-2:]
     ys, xs = torch.meshgrid(torch.arange(h, device=u.device), torch.arange(w, device=u.device), indexing="ij")
     colours = [(ys + xs) % 2 == c for c in (0, 1)]
@@ -332,43 +366,48 @@ def _replicate_pad(img):  # pragma: no cover - compiled
 
 
 @_jit
-def _warp_terms(i0, i1, u, v, kernel):  # pragma: no cover - compiled
-    """(8, H, W): Iz, Ix, Iy, Ixx, Ixy, Iyy, Ixz, Iyz with I1's images sampled at (x + u, y + v)."""
+def _warp_terms(i0, i1, u, v, kernel, mask_outside):  # pragma: no cover - compiled
+    """(8, H, W): Iz, Ix, Iy, Ixx, Ixy, Iyy, Ixz, Iyz with I1's images sampled at (x + u, y + v);
+    zero where that is outside the image, with ``mask_outside``."""
     h, w = u.shape
     one = np.float32(1.0)
     ix0, iy0 = _correlate(i0, kernel, True), _correlate(i0, kernel, False)
     ix1, iy1 = _correlate(i1, kernel, True), _correlate(i1, kernel, False)
-    sources = (i1, ix1, iy1, _correlate(ix1, kernel, True), _correlate(iy1, kernel, True),
-               _correlate(iy1, kernel, False))
+    ixx1, ixy1, iyy1 = _correlate(ix1, kernel, True), _correlate(iy1, kernel, True), _correlate(iy1, kernel, False)
     out = np.empty((8, h, w), np.float32)
     for j in range(h):
         for i in range(w):
-            x = _reflect_coordinate(i + u[j, i], w)
-            y = _reflect_coordinate(j + v[j, i], h)
+            x0, y0 = np.float32(i) + u[j, i], np.float32(j) + v[j, i]
+            if mask_outside and not (0 <= x0 <= w - 1 and 0 <= y0 <= h - 1):
+                for t in range(8):
+                    out[t, j, i] = 0.0
+                continue
+            x, y = _reflect_coordinate(x0, w), _reflect_coordinate(y0, h)
             xa, ya = int(x), int(y)
             xb, yb = min(xa + 1, w - 1), min(ya + 1, h - 1)
-            fx, fy = x - xa, y - ya
+            fx, fy = x - np.float32(xa), y - np.float32(ya)
             w00, w01 = (one - fy) * (one - fx), (one - fy) * fx
             w10, w11 = fy * (one - fx), fy * fx
-            for t in range(6):
-                s = sources[t]
-                out[t, j, i] = w00 * s[ya, xa] + w01 * s[ya, xb] + w10 * s[yb, xa] + w11 * s[yb, xb]
-    for j in range(h):
-        for i in range(w):
-            out[0, j, i] -= i0[j, i]
+            out[0, j, i] = w00 * i1[ya, xa] + w01 * i1[ya, xb] + w10 * i1[yb, xa] + w11 * i1[yb, xb] - i0[j, i]
+            out[1, j, i] = w00 * ix1[ya, xa] + w01 * ix1[ya, xb] + w10 * ix1[yb, xa] + w11 * ix1[yb, xb]
+            out[2, j, i] = w00 * iy1[ya, xa] + w01 * iy1[ya, xb] + w10 * iy1[yb, xa] + w11 * iy1[yb, xb]
+            out[3, j, i] = w00 * ixx1[ya, xa] + w01 * ixx1[ya, xb] + w10 * ixx1[yb, xa] + w11 * ixx1[yb, xb]
+            out[4, j, i] = w00 * ixy1[ya, xa] + w01 * ixy1[ya, xb] + w10 * ixy1[yb, xa] + w11 * ixy1[yb, xb]
+            out[5, j, i] = w00 * iyy1[ya, xa] + w01 * iyy1[ya, xb] + w10 * iyy1[yb, xa] + w11 * iyy1[yb, xb]
             out[6, j, i] = out[1, j, i] - ix0[j, i]
             out[7, j, i] = out[2, j, i] - iy0[j, i]
     return out
 
 
 @_jit
-def _level_one(i0, i1, u, v, kernel, alpha, gamma, eps, omega, n_inner, n_solver, du, dv):  # pragma: no cover
+def _level_one(i0, i1, u, v, kernel, alpha, gamma, eps, omega, n_inner, n_solver, mask_outside, du,
+               dv):  # pragma: no cover
     """Increment (du, dv) (written in place, (H, W)) of one level for one pair."""
     h, w = u.shape
     f32 = np.float32
     alpha, gamma, eps, omega = f32(alpha), f32(gamma), f32(eps), f32(omega)
     half, quarter, one = f32(0.5), f32(0.25), f32(1.0)
-    iz, ix, iy, ixx, ixy, iyy, ixz, iyz = _warp_terms(i0, i1, u, v, kernel)
+    iz, ix, iy, ixx, ixy, iyy, ixz, iyz = _warp_terms(i0, i1, u, v, kernel, mask_outside)
     up, vp = _replicate_pad(u), _replicate_pad(v)
     fu, fv = up.copy(), vp.copy()
     sx, sy = np.zeros((h, w + 1), np.float32), np.zeros((h + 1, w), np.float32)
@@ -445,23 +484,130 @@ def _level_one(i0, i1, u, v, kernel, alpha, gamma, eps, omega, n_inner, n_solver
         _unpack(pdv, dv)
 
 
-def _level_numba(i0, i1, u, v, kernel, p: BroxParams):
-    """One level for a batch: pairs run on a thread pool (the kernel releases the GIL). Python threads
-    rather than numba's parallel loop: its OpenMP layer spins idle threads, which doubles the CPU time
-    on a shared machine."""
-    i0, i1, u, v, kernel = (t.contiguous().numpy() for t in (i0, i1, u, v, kernel))
-    du, dv = np.empty_like(u), np.empty_like(v)
+@_jit
+def _area_matrix_nb(n_out, n_in, factor):  # pragma: no cover - compiled
+    """`_area_matrix` in the kernel: (n_out, n_in) box-filter weights of a side-ratio-`factor` resize."""
+    out = np.zeros((n_out, n_in), np.float32)
+    for k in range(n_out):
+        lo, hi = min(k / factor, n_in - 1.0), (k + 1) / factor
+        total = 0.0
+        for c in range(n_in):
+            overlap = max(min(hi, c + 1.0) - max(lo, float(c)), 0.0)
+            out[k, c] = overlap
+            total += overlap
+        for c in range(n_in):
+            out[k, c] = out[k, c] / total
+    return out
+
+
+@_jit
+def _downsample_nb(img, h, w, factor):  # pragma: no cover - compiled
+    """Box-filter resize (H, W) -> (h, w): rows @ img @ cols.T with the area matrices (their few
+    non-zero weights per output)."""
+    rows, cols = _area_matrix_nb(h, img.shape[0], factor), _area_matrix_nb(w, img.shape[1], factor)
+    tmp = np.zeros((h, img.shape[1]), np.float32)
+    for j in range(h):
+        for a in range(img.shape[0]):
+            r = rows[j, a]
+            if r != 0.0:
+                for i in range(img.shape[1]):
+                    tmp[j, i] += r * img[a, i]
+    out = np.zeros((h, w), np.float32)
+    for i in range(w):
+        for b in range(img.shape[1]):
+            c = cols[i, b]
+            if c != 0.0:
+                for j in range(h):
+                    out[j, i] += c * tmp[j, b]
+    return out
+
+
+@_jit
+def _cubic_weights(t):  # pragma: no cover - compiled
+    """PyTorch's bicubic (A = -0.75) weights of the taps at offsets -1, 0, 1, 2 for fraction t."""
+    a = np.float32(-0.75)
+    x = t + np.float32(1.0)
+    w0 = ((a * x - 5 * a) * x + 8 * a) * x - 4 * a
+    w1 = ((a + 2) * t - (a + 3)) * t * t + 1
+    x = np.float32(1.0) - t
+    w2 = ((a + 2) * x - (a + 3)) * x * x + 1
+    x = x + np.float32(1.0)
+    w3 = ((a * x - 5 * a) * x + 8 * a) * x - 4 * a
+    return w0, w1, w2, w3
+
+
+@_jit
+def _bicubic_nb(img, h, w, gain):  # pragma: no cover - compiled
+    """F.interpolate(mode="bicubic", align_corners=False) of (H, W) to (h, w), times `gain`."""
+    hin, win = img.shape
+    sy, sx = np.float32(hin / h), np.float32(win / w)
+    tmp = np.empty((hin, w), np.float32)
+    for i in range(w):  # along x
+        src = sx * (i + np.float32(0.5)) - np.float32(0.5)
+        base = int(np.floor(src))
+        w0, w1, w2, w3 = _cubic_weights(src - base)
+        c0, c1 = min(max(base - 1, 0), win - 1), min(max(base, 0), win - 1)
+        c2, c3 = min(max(base + 1, 0), win - 1), min(max(base + 2, 0), win - 1)
+        for j in range(hin):
+            tmp[j, i] = w0 * img[j, c0] + w1 * img[j, c1] + w2 * img[j, c2] + w3 * img[j, c3]
+    out = np.empty((h, w), np.float32)
+    for j in range(h):  # along y
+        src = sy * (j + np.float32(0.5)) - np.float32(0.5)
+        base = int(np.floor(src))
+        w0, w1, w2, w3 = _cubic_weights(src - base)
+        r0, r1 = min(max(base - 1, 0), hin - 1), min(max(base, 0), hin - 1)
+        r2, r3 = min(max(base + 1, 0), hin - 1), min(max(base + 2, 0), hin - 1)
+        for i in range(w):
+            out[j, i] = gain * (w0 * tmp[r0, i] + w1 * tmp[r1, i] + w2 * tmp[r2, i] + w3 * tmp[r3, i])
+    return out
+
+
+def _flow_one(i0: np.ndarray, i1: np.ndarray, sizes: Sequence[tuple[int, int]], p: BroxParams,
+              kernel: np.ndarray, smoothing: np.ndarray) -> np.ndarray:
+    """The coarse-to-fine estimate of one (H, W) pair in CPU kernels, as `_pyramid_flow` does it in
+    torch ops: (2, H, W) flow. The median filter is OpenCV's (SIMD, GIL released)."""
+    import cv2
+
+    if smoothing.size > 1:
+        i0, i1 = (_correlate(_correlate(x, smoothing, True), smoothing, False) for x in (i0, i1))
+    pyramid = [(i0, i1)]
+    for h, w in sizes[1:]:
+        pyramid.append(tuple(_downsample_nb(x, h, w, p.scale_factor) for x in pyramid[-1]))
+    u = np.zeros(sizes[-1], np.float32)
+    v = np.zeros_like(u)
+    for level in range(len(sizes) - 1, -1, -1):
+        du, dv = np.empty_like(u), np.empty_like(v)
+        for _ in range(p.warps):
+            _level_one(*pyramid[level], u, v, kernel, p.alpha, p.gamma, p.eps, p.omega, p.inner_iterations,
+                       p.solver_iterations, p.mask_outside, du, dv)
+            u, v = u + du, v + dv
+        if p.median_size > 1:
+            u, v = cv2.medianBlur(u, p.median_size), cv2.medianBlur(v, p.median_size)
+        if level:
+            gain = np.float32(1 / p.scale_factor)
+            u, v = (_bicubic_nb(x, *sizes[level - 1], gain) for x in (u, v))
+    return np.stack((u, v))
+
+
+def _flow_numba(first: torch.Tensor, second: torch.Tensor, p: BroxParams) -> torch.Tensor:
+    """(B, H, W) CPU grey pairs -> (B, 2, H, W) flow, one `_flow_one` call per pair on a thread pool
+    (the kernel releases the GIL). Python threads rather than numba's parallel loop: its OpenMP
+    layer spins idle threads, which doubles the CPU time on a shared machine."""
+    i0, i1 = (t.float().contiguous().numpy() for t in (first, second))
+    sizes = pyramid_sizes(i0.shape[1], i0.shape[2], p)
+    kernel = np.array(p.derivative_kernel, np.float32)
+    smoothing = _gaussian_taps(p.presmooth_sigma)
+    flow = np.empty((len(i0), 2, *i0.shape[1:]), np.float32)
 
     def one(b: int) -> None:
-        _level_one(i0[b], i1[b], u[b], v[b], kernel, p.alpha, p.gamma, p.eps, p.omega,
-                   p.inner_iterations, p.solver_iterations, du[b], dv[b])
+        flow[b] = _flow_one(i0[b], i1[b], sizes, p, kernel, smoothing)
 
-    if len(u) == 1:
+    if len(i0) == 1:
         one(0)
     else:
-        with ThreadPoolExecutor(min(len(u), os.cpu_count() or 1)) as pool:
-            list(pool.map(one, range(len(u))))
-    return torch.from_numpy(du), torch.from_numpy(dv)
+        with ThreadPoolExecutor(min(len(i0), os.cpu_count() or 1)) as pool:
+            list(pool.map(one, range(len(i0))))
+    return torch.from_numpy(flow)
 
 
 # --- driver ------------------------------------------------------------------------------------
@@ -501,13 +647,15 @@ def brox_flow(first: torch.Tensor, second: torch.Tensor, params: BroxParams = PI
         backend = "numba" if first.device.type == "cpu" else "torch"
     if backend == "numba" and first.device.type != "cpu":
         raise ValueError("the numba Brox backend runs on CPU tensors only")
-    solve = _level_numba if backend == "numba" else _level_torch
-    with _single_torch_thread(first.device), torch.no_grad():
-        return _pyramid_flow(first, second, params, solve)
+    with torch.no_grad():
+        if backend == "numba":
+            return _flow_numba(first, second, params)
+        with _single_torch_thread(first.device):
+            return _pyramid_flow(first, second, params)
 
 
-def _pyramid_flow(first, second, params: BroxParams, solve) -> torch.Tensor:
-    """Coarse-to-fine driver shared by both backends; ``solve`` gives one level's (du, dv)."""
+def _pyramid_flow(first, second, params: BroxParams) -> torch.Tensor:
+    """The coarse-to-fine estimate in torch ops (`_flow_one` is the same in one CPU kernel)."""
     i0, i1 = first.float(), second.float()
     if params.presmooth_sigma > 0:
         i0, i1 = _presmooth(i0, params.presmooth_sigma), _presmooth(i1, params.presmooth_sigma)
@@ -521,8 +669,11 @@ def _pyramid_flow(first, second, params: BroxParams, solve) -> torch.Tensor:
     v = torch.zeros_like(u)
     for level in range(len(sizes) - 1, -1, -1):
         a, b = pyramid[level]
-        du, dv = solve(a, b, u, v, kernel, params)
-        u, v = u + du.to(u.device), v + dv.to(v.device)
+        for _ in range(params.warps):
+            du, dv = _level_torch(a, b, u, v, kernel, params)
+            u, v = u + du, v + dv
+        if params.median_size > 1:
+            u, v = _median(u, params.median_size), _median(v, params.median_size)
         if level:
             flow = F.interpolate(torch.stack((u, v), 1), size=sizes[level - 1], mode="bicubic",
                                  align_corners=False) / params.scale_factor
