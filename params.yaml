@@ -93,7 +93,7 @@ train:
   seed: 0
   val_fraction: 0.1
   lsvo:
-    epochs: {quick: 2, paper: 100}   # quick: the CPU budget (LS-VO trains at ~17 samples/s on 2 cores)
+    epochs: {quick: 3, paper: 100}   # quick: the CPU budget (LS-VO trains at ~60 samples/s on 2 cores with bf16)
     batch_size: 32
     lr: 0.001
     beta: 20
@@ -101,7 +101,7 @@ train:
     flow_loss: signed     # signed | clipped (the published code)
     pose_loss: paper      # paper | published
   stvo:
-    epochs: {quick: 4, paper: 100}
+    epochs: {quick: 8, paper: 100}
     batch_size: 32
     lr: 0.001
     beta: 20

@@ -31,7 +31,7 @@ from pipeline.flowstore.layout import (
     open_root, present_chunks, value_limit, zarr_store,
 )
 from pipeline.frames import FrameStore
-from pipeline.io import sha256_file
+from pipeline.io import interactive, sha256_file
 from pipeline.geometry import pair_targets
 
 log = logging.getLogger(__name__)
@@ -75,6 +75,10 @@ class ChunkJob:
     encoding: str
 
 
+SERIAL_METHODS = ("flownet",)
+"""Flow methods whose chunks run one at a time on a local scheduler (see `compute_store`)."""
+
+
 def compute_store(
     store: str,
     variants: dict,
@@ -97,7 +101,9 @@ def compute_store(
     dtype: the encoding, "int16" (fixed point, 0.01 px steps, +-327.67 px) or "float16".
     scheduler: None (local threads), "processes" (a LocalCluster of spawned processes) or the
     address of any Dask cluster ("tcp://host:port"; its workers must reach the store and frame stores).
-    workers: threads or processes of a local scheduler (default: one per core).
+    workers: threads or processes of a local scheduler (default: one per core; one for FlowNet,
+    whose batched inference is parallel already, and whose results changed in a few int16 roundings
+    between runs when two threads ran it at once: one worker makes the store reproducible).
     size: the expected (H, W) of all frame stores. Returns a summary of what was computed.
     """
     if dtype not in ENCODINGS:
@@ -130,6 +136,8 @@ def compute_store(
     consolidate(store)
 
     log.info("%s: computing %d chunks of %d groups with %s", store, len(jobs), len(plans), method)
+    if workers is None and method in SERIAL_METHODS:
+        workers = 1
     try:
         timings = _run(jobs, flow_fn, scheduler, workers, progress)
     finally:
@@ -337,7 +345,7 @@ def _run(jobs: list[ChunkJob], flow_fn: FlowFn | None, scheduler: str | None, wo
     if not jobs:
         return []
     cores = os.cpu_count() or 1
-    show = progress and os.environ.get("CI", "").lower() != "true" and sys.stderr.isatty()
+    show = progress and interactive()
     if scheduler is None:
         workers = workers or cores
         tasks = [dask.delayed(compute_chunk, pure=False)(job, flow_fn, max(1, cores // workers)) for job in jobs]
