@@ -123,6 +123,7 @@ stages:
       - train.rotation
       - train.seed
       - train.val_fraction
+      - train.mirror
       - train.${item.arch}
     outs:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1/model.pt:
@@ -149,6 +150,7 @@ stages:
       - train.rotation
       - train.seed
       - train.val_fraction
+      - train.mirror
       - train.${item.arch}
     outs:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3/model.pt:

@@ -92,6 +92,7 @@ train:
   rotation: euler         # euler | quaternion
   seed: 0
   val_fraction: 0.1
+  mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   lsvo:
     epochs: {quick: 3, paper: 100}   # quick: the CPU budget (LS-VO trains at ~60 samples/s on 2 cores with bf16)
     batch_size: 32

@@ -140,6 +140,20 @@ def quaternion_to_matrix(quat: np.ndarray) -> np.ndarray:
     return rot
 
 
+MIRROR_SIGNS = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+"""Signs that mirror an Euler target [tx, ty, tz, a, b, c] left-right (see `mirror_target`)."""
+
+
+def mirror_target(target: np.ndarray) -> np.ndarray:
+    """The Euler target (..., 6) of the same motion seen in a left-right mirrored camera.
+
+    Mirroring is M = diag(-1, 1, 1) on camera coordinates: the motion becomes M T M, so t -> (-tx, ty,
+    tz) and, with R = Rz(a) Ry(b) Rx(c) and M Rk(theta) M = Rk(-theta) for k = z, y, Rx(c) for x,
+    (a, b, c) -> (-a, -b, c). Exact for a camera whose principal point is the image centre.
+    """
+    return np.asarray(target) * MIRROR_SIGNS
+
+
 def pose_to_target(motion: np.ndarray, rotation: Rotation = "euler") -> np.ndarray:
     """(..., 4, 4) or (..., 3, 4) relative motion -> (..., 6) [t, euler] or (..., 7) [t, quat]."""
     motion = to_homogeneous(motion)

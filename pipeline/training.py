@@ -57,7 +57,8 @@ class TrainConfig:
 
     beta None takes the pose loss's own default (20 paper, 50 published); flow_weight is lambda.
     Validation: groups of `val_sequences` (sequence names such as "07"), and/or `val_fraction`
-    of every other group's chunks (chosen by the seed).
+    of every other group's chunks (chosen by the seed). mirror: left-right mirroring of half the
+    training pairs (`ChunkLoader`), which doubles the data and balances left and right turns.
     """
 
     arch: Arch = "lsvo"
@@ -77,6 +78,7 @@ class TrainConfig:
     val_fraction: float = 0.0
     buffer_chunks: int = 4
     amp: bool = True
+    mirror: bool = False
 
     def digest(self, sources: Sequence[tuple[str, str]], data: Sequence[dict] = ()) -> str:
         """sha256 of the configuration without `epochs`, of the (store, group) sources and of what
@@ -106,7 +108,9 @@ class ChunkLoader:
     transform: (flow, pose_rel) -> (x, y) numpy arrays, applied per batch in the loader thread.
     With shuffle, epoch e visits the chunks in a random order (seeded by (seed, e)) and shuffles
     the pairs within each window of `buffer_chunks` chunks; without, everything stays in order.
-    Every pair appears exactly once per epoch; only the last batch may be short.
+    Every pair appears exactly once per epoch; only the last batch may be short. With `mirror`
+    (shuffled loaders only), each pair is mirrored left-right with probability 1/2, flow and target
+    together (`mirror_pairs`): the same seeded draws, so a resumed run sees the same data.
     """
 
     def __init__(
@@ -120,11 +124,13 @@ class ChunkLoader:
         seed: int = 0,
         buffer_chunks: int = 4,
         prefetch: int = 2,
+        mirror: bool = False,
     ):
         if batch_size < 1 or buffer_chunks < 1:
             raise ValueError(f"batch_size and buffer_chunks must be >= 1, got {batch_size}, {buffer_chunks}")
         self.groups, self.chunks, self.batch_size, self.transform = groups, list(chunks), batch_size, transform
         self.shuffle, self.seed, self.buffer_chunks, self.prefetch = shuffle, seed, buffer_chunks, prefetch
+        self.mirror = mirror and shuffle
         self.samples = sum(c.stop - c.start for c in self.chunks)
 
     def __len__(self) -> int:
@@ -154,6 +160,8 @@ class ChunkLoader:
             if self.shuffle:
                 perm = rng.permutation(len(flow))
                 flow, target = flow[perm], target[perm]
+            if self.mirror:
+                flow, target = mirror_pairs(flow, target, rng.random(len(flow)) < 0.5)
             if carry_x is not None:
                 flow, target = np.concatenate([carry_x, flow]), np.concatenate([carry_y, target])
             full = len(flow) - len(flow) % self.batch_size
@@ -170,6 +178,16 @@ class ChunkLoader:
     def _tensors(self, flow: np.ndarray, target: np.ndarray) -> Batch:
         x, y = self.transform(flow, target)
         return torch.from_numpy(x), torch.from_numpy(y)
+
+
+def mirror_pairs(flow: np.ndarray, pose_rel: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs `which` (bool (n,)) of flow (n, 2, H, W) pixels and Euler pose_rel (n, 6) mirrored
+    left-right: the flow field flipped along x with u negated, the target by `geometry.mirror_target`."""
+    flow, pose_rel = flow.copy(), pose_rel.copy()
+    flipped = flow[which, :, :, ::-1]
+    flow[which] = flipped * np.array([-1, 1], flow.dtype).reshape(1, 2, 1, 1)
+    pose_rel[which] = geometry.mirror_target(pose_rel[which])
+    return flow, pose_rel
 
 
 def prefetch(iterator: Iterator[T], depth: int = 2) -> Iterator[T]:
@@ -344,7 +362,7 @@ def train(
     output_size = geometry.TARGET_SIZE[config.rotation]
     transform = batch_transform(config.encoding, config.flow_scale, config.rotation, config.color_max_norm)
     loader = ChunkLoader(groups, train_chunks, config.batch_size, transform, shuffle=True, seed=config.seed,
-                         buffer_chunks=config.buffer_chunks)
+                         buffer_chunks=config.buffer_chunks, mirror=config.mirror)
     val_loader = ChunkLoader(groups, val_chunks, config.batch_size, transform) if val_chunks else None
 
     torch.manual_seed(config.seed)

@@ -150,3 +150,14 @@ def test_scale_intrinsics_follows_pixel_centres():
     assert us / ws == pytest.approx((u / w + 0.5) * sx - 0.5)
     assert vs / ws == pytest.approx((v / w + 0.5) * sy - 0.5)
     np.testing.assert_array_equal(scale_intrinsics(camera, 1, 1), camera)
+
+
+def test_mirror_target_is_the_motion_seen_in_a_mirrored_camera():
+    """mirror_target(target(T)) == target(M T M), M = diag(-1, 1, 1), for random motions."""
+    from pipeline.geometry import mirror_target
+
+    rng = np.random.default_rng(4)
+    mirror = np.diag([-1.0, 1.0, 1.0, 1.0])
+    for _ in range(20):
+        motion = to_homogeneous(np.hstack([euler_zyx_to_matrix(rng.uniform(-0.5, 0.5, 3)), rng.normal(0, 1, (3, 1))]))
+        assert np.allclose(mirror_target(pose_to_target(motion)), pose_to_target(mirror @ motion @ mirror))

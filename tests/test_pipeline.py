@@ -1,4 +1,5 @@
-"""The whole DVC pipeline on a tiny synthetic world: it runs, caches exactly, and is reproducible.
+"""The whole DVC pipeline on a tiny synthetic world: it runs, caches exactly, is reproducible,
+resumes after being killed, and refuses bad data with one clear line.
 
 Slow (a few minutes on 2 cores): every stage runs as `dvc repro` would run it for a user, in a
 copy of the project with a tiny params.yaml.
@@ -10,8 +11,10 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -29,7 +32,7 @@ TINY = {
     "synth.height": 94,
     "flownet.steps": 3,
     "flownet.size": [64, 128],
-    "train.stvo.epochs": 1,
+    "train.stvo.epochs": 2,  # two, so that a run killed after its first epoch has one to resume
     "train.lsvo.epochs": 1,
 }
 
@@ -58,29 +61,44 @@ def make_project(target: Path) -> Path:
     return target
 
 
+def tool_env() -> dict:
+    return {**os.environ, "DVC_NO_ANALYTICS": "1", "CI": "1",
+            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+
+
 def repro(project: Path, *args: str) -> list[str]:
     """Run `dvc repro` in `project`; return the names of the stages that ran."""
-    env = {**os.environ, "DVC_NO_ANALYTICS": "1", "CI": "1",
-           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
-    result = subprocess.run([sys.executable, "-m", "dvc", "repro", *args], cwd=project, env=env,
+    result = subprocess.run([sys.executable, "-m", "dvc", "repro", *args], cwd=project, env=tool_env(),
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return re.findall(r"Running stage '([^']+)'", result.stdout)
 
 
-# FlowNet inference under Dask threads is not bit-reproducible on CPU: a few int16 roundings of the
-# stored flow differ between runs (the FlowNet weights themselves are identical), and with them
-# everything downstream of the FlowNet stores. Known gap; every other branch must be identical.
-FLOWNET_DOWNSTREAM = ("data/flow/synthetic/flownet/", "data/predictions/synthetic/flownet-", "data/evaluation/",
-                      "data/report/")
+def kill_repro_when(project: Path, ready, timeout: float = 900) -> None:
+    """Start `dvc repro` in `project` and SIGKILL its whole process group once ready() holds."""
+    proc = subprocess.Popen([sys.executable, "-m", "dvc", "repro"], cwd=project, env=tool_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + timeout
+    try:
+        while not ready():
+            assert proc.poll() is None, "dvc repro ended before the moment to kill it"
+            assert time.monotonic() < deadline, "timed out waiting to kill dvc repro"
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def lsvo(project: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(Path(sys.executable).parent / "lsvo"), *args], cwd=project, env=tool_env(),
+                          capture_output=True, text=True)
 
 
 def outputs(project: Path) -> dict:
     """Output hashes from dvc.lock: the fingerprint of a run (training logs hold wall times: left out)."""
     lock = yaml.safe_load((project / "dvc.lock").read_text())["stages"]
     return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])
-            if (not o["path"].startswith("data/models/") or o["path"].endswith("flownet.pt"))
-            and not o["path"].startswith(FLOWNET_DOWNSTREAM)}
+            if not o["path"].startswith("data/models/") or o["path"].endswith("flownet.pt")}
 
 
 @pytest.fixture(scope="module")
@@ -129,9 +147,50 @@ def test_learning_rate_reruns_only_that_network(project):
     assert ran == runs | {"evaluate", "report"}
 
 
-def test_two_runs_from_scratch_are_identical(project, tmp_path):
-    # the module's project has changed params by now: compare a fresh run with the same params
+def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
+    """A corrupted frame, a truncated pose file, a store chunk deleted by hand: the stage that reads
+    it exits non-zero with one line naming the file, and leaves its previous output untouched."""
+    raw = project / "data/raw/synthetic"
+    frames = project / "data/frames/synthetic/02.h5"
+    before = frames.read_bytes()
+    cases = [
+        (raw / "sequences/02/image_2/000010.png", lambda b: b[: len(b) // 2], "prepare", "000010.png"),
+        (raw / "poses/02.txt", lambda b: b"\n".join(b.split(b"\n")[:20]), "prepare", "poses/02.txt"),
+    ]
+    for path, damage, command, named in cases:
+        good = path.read_bytes()
+        path.write_bytes(damage(good))
+        try:
+            result = lsvo(project, command)
+        finally:
+            path.write_bytes(good)
+        assert result.returncode != 0
+        lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+        assert len(lines) == 1 and named in lines[0], result.stderr[-2000:]
+        assert frames.read_bytes() == before  # nothing half-written, nothing replaced
+    chunk = project / "data/flow/synthetic/bf/d1.zarr/02_d1/flow/c/0/0/0/0"
+    saved = chunk.read_bytes()
+    chunk.unlink()
+    try:
+        result = lsvo(project, "predict", "--run", "bf-stvo-d1")
+    finally:
+        chunk.write_bytes(saved)
+    assert result.returncode != 0 and "02_d1/flow" in result.stderr and "missing" in result.stderr
+
+
+def test_killed_runs_resume_to_the_same_results(project, tmp_path):
+    """A fresh copy, killed (SIGKILL, the whole dvc process group) while BF flow chunks are being
+    written and again after the first epoch of a training, then `dvc repro` to the end: its outputs
+    equal those of the uninterrupted run (two runs from scratch are identical too)."""
     other = make_project(tmp_path)
-    shutil.copy2(project / "params.yaml", other / "params.yaml")
+    shutil.copy2(project / "params.yaml", other / "params.yaml")  # the module's project has changed params
+    lock = other / "dvc.lock"
+    chunks = other / "data/flow/synthetic/bf/d1.zarr/00_d1/flow/c"
+    kill_repro_when(other, lambda: chunks.is_dir() and any(f.is_file() for f in chunks.rglob("*")))
+    assert "flow@bf-d1" not in (lock.read_text() if lock.is_file() else "")  # killed inside the stage
+    epochs = other / "data/models/synthetic/bf-stvo-d1/log.csv"
+    kill_repro_when(other, epochs.is_file)
+    assert len(epochs.read_text().splitlines()) == 2  # header and epoch 1 of 2: killed inside epoch 2
+    assert "train_d1@bf-stvo" not in lock.read_text()
     repro(other)
     assert outputs(other) == outputs(project)

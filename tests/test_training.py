@@ -331,3 +331,47 @@ def test_float32_and_mixed_precision_training_agree_closely(store, tmp_path):
         rows[amp] = train([(store, "00_d1")], tmp_path / str(amp), config, progress=False)[0]
     assert rows[True]["train_loss"] == pytest.approx(rows[False]["train_loss"], rel=0.05)
 
+
+
+def test_mirrored_pair_is_the_flow_of_the_mirrored_motion():
+    """mirror_pairs on exact flow (depth + motion, principal point at the centre) gives the exact flow
+    of the mirrored scene and motion: flow and target are mirrored consistently."""
+    from pipeline.datasets.synthetic import gt_flow
+    from pipeline.geometry import euler_zyx_to_matrix, pose_to_target
+    from pipeline.training import mirror_pairs
+
+    h, w = 30, 41
+    K = np.array([[40.0, 0, (w - 1) / 2], [0, 40.0, (h - 1) / 2], [0, 0, 1]])
+    rng = np.random.default_rng(2)
+    depth = 5 + rng.uniform(0, 3, (h, w))
+    motion = np.eye(4)
+    motion[:3, :3] = euler_zyx_to_matrix([0.02, -0.05, 0.01])
+    motion[:3, 3] = [0.3, -0.1, 0.8]
+    flow, _ = gt_flow(depth, np.eye(4), motion, K)
+    mirror = np.diag([-1.0, 1.0, 1.0, 1.0])
+    expected, _ = gt_flow(depth[:, ::-1], np.eye(4), mirror @ motion @ mirror, K)
+    got_flow, got_target = mirror_pairs(flow[None], pose_to_target(motion)[None], np.array([True]))
+    assert np.allclose(got_flow[0], expected, atol=1e-4)
+    assert np.allclose(got_target[0], pose_to_target(mirror @ motion @ mirror))
+    kept_flow, kept_target = mirror_pairs(flow[None], pose_to_target(motion)[None], np.array([False]))
+    assert np.array_equal(kept_flow[0], flow) and np.allclose(kept_target[0], pose_to_target(motion))
+
+
+def test_mirroring_loader_is_seeded_and_keeps_every_pair(store):
+    """With mirror, each pair still comes once per epoch; about half are mirrored (u and tx negated),
+    the same ones for the same seed and epoch."""
+    sources = [(store, "00_d1"), (store, "01_d1")]
+    groups = open_sources(sources)
+    chunks, _ = split_chunks(groups, [name for _, name in sources])
+    transform = batch_transform("raw", 1.0, "euler")
+
+    def epoch(e: int):
+        loader = ChunkLoader(groups, chunks, 5, transform, shuffle=True, seed=1, mirror=True)
+        return [(x.numpy(), y.numpy()) for x, y in loader.epoch(e)]
+
+    a, b = epoch(0), epoch(0)
+    assert all(np.array_equal(x1, x2) and np.array_equal(y1, y2) for (x1, y1), (x2, y2) in zip(a, b))
+    targets = np.concatenate([y for _, y in a])
+    assert sorted(np.abs(targets[:, 0]).round().astype(int)) == list(range(24))
+    mirrored = targets[:, 0] < 0  # pose_rel[:, 0] holds each pair's (non-negative) index: negated when mirrored
+    assert 4 <= mirrored.sum() <= 20 and (mirrored[targets[:, 0] != 0]).any()
