@@ -94,7 +94,7 @@ train:
   val_fraction: 0.1
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   lsvo:
-    epochs: {quick: 3, paper: 100}   # quick: the CPU budget (LS-VO trains at ~60 samples/s on 2 cores with bf16)
+    epochs: {quick: 3, paper: 100}   # quick: the CPU budget (~22 s an epoch on 2 cores with bf16)
     batch_size: 32
     lr: 0.001
     beta: 20
@@ -102,7 +102,7 @@ train:
     flow_loss: signed     # signed | clipped (the published code)
     pose_loss: paper      # paper | published
   stvo:
-    epochs: {quick: 8, paper: 100}
+    epochs: {quick: 6, paper: 100}
     batch_size: 32
     lr: 0.001
     beta: 20

@@ -35,7 +35,7 @@ import torch
 from pipeline import geometry
 from pipeline.errors import InputError
 from pipeline.geometry import Rotation
-from pipeline.io import atomic_path, interactive, save_torch
+from pipeline.io import atomic_path, interactive, retain_freed_memory, save_torch
 from pipeline.models import (
     DEFAULT_COLOR_MAX_NORM, DEFAULT_FLOW_SCALE, Arch, Encoding, build_model, input_channels, prepare_input,
 )
@@ -352,6 +352,7 @@ def train(
     Returns the per-epoch log rows (also in log.csv).
     """
     torch.set_num_threads(num_threads or physical_cores())
+    retain_freed_memory()
     device_ = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     amp = autocast_dtype(device_) if config.amp else None
     groups = open_sources(sources)

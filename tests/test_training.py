@@ -375,3 +375,11 @@ def test_mirroring_loader_is_seeded_and_keeps_every_pair(store):
     assert sorted(np.abs(targets[:, 0]).round().astype(int)) == list(range(24))
     mirrored = targets[:, 0] < 0  # pose_rel[:, 0] holds each pair's (non-negative) index: negated when mirrored
     assert 4 <= mirrored.sum() <= 20 and (mirrored[targets[:, 0] != 0]).any()
+
+
+def test_retain_freed_memory_on_glibc():
+    import platform
+
+    from pipeline.io import retain_freed_memory
+
+    assert retain_freed_memory() == (platform.libc_ver()[0] == "glibc")

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
-from pipeline.io import interactive
+from pipeline.io import interactive, retain_freed_memory
 
 from . import default_device, infer_flow
 from .checkpoints import NORMALISATIONS, read_torch_file, checkpoint_info, make_checkpoint, save_checkpoint
@@ -157,6 +157,7 @@ def pretrain(
     if size[0] % SIZE_MULTIPLE or size[1] % SIZE_MULTIPLE:
         raise InputError(f"{out}: pretraining size must be multiples of {SIZE_MULTIPLE}, got {size[0]}x{size[1]}")
     device = torch.device(device) if device is not None else default_device()
+    retain_freed_memory()
     settings = {
         "variant": variant, "batch_size": batch_size, "lr": lr, "size": list(size),
         "render_size": list(render_size), "seed": seed,
