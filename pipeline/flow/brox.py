@@ -523,8 +523,12 @@ def _downsample_nb(img, h, w, factor):  # pragma: no cover - compiled
 
 
 @_jit
-def _cubic_weights(t):  # pragma: no cover - compiled
-    """PyTorch's bicubic (A = -0.75) weights of the taps at offsets -1, 0, 1, 2 for fraction t."""
+def _cubic_taps(k, scale, n):  # pragma: no cover - compiled
+    """Output sample k of a bicubic resize with source step `scale` over n inputs: PyTorch's weights
+    (A = -0.75, align_corners=False) of the taps at offsets -1..2 and their edge-clamped indices."""
+    src = scale * (k + np.float32(0.5)) - np.float32(0.5)
+    base = int(np.floor(src))
+    t = src - base
     a = np.float32(-0.75)
     x = t + np.float32(1.0)
     w0 = ((a * x - 5 * a) * x + 8 * a) * x - 4 * a
@@ -533,30 +537,23 @@ def _cubic_weights(t):  # pragma: no cover - compiled
     w2 = ((a + 2) * x - (a + 3)) * x * x + 1
     x = x + np.float32(1.0)
     w3 = ((a * x - 5 * a) * x + 8 * a) * x - 4 * a
-    return w0, w1, w2, w3
+    i0, i1 = min(max(base - 1, 0), n - 1), min(max(base, 0), n - 1)
+    i2, i3 = min(max(base + 1, 0), n - 1), min(max(base + 2, 0), n - 1)
+    return w0, w1, w2, w3, i0, i1, i2, i3
 
 
 @_jit
 def _bicubic_nb(img, h, w, gain):  # pragma: no cover - compiled
     """F.interpolate(mode="bicubic", align_corners=False) of (H, W) to (h, w), times `gain`."""
     hin, win = img.shape
-    sy, sx = np.float32(hin / h), np.float32(win / w)
     tmp = np.empty((hin, w), np.float32)
     for i in range(w):  # along x
-        src = sx * (i + np.float32(0.5)) - np.float32(0.5)
-        base = int(np.floor(src))
-        w0, w1, w2, w3 = _cubic_weights(src - base)
-        c0, c1 = min(max(base - 1, 0), win - 1), min(max(base, 0), win - 1)
-        c2, c3 = min(max(base + 1, 0), win - 1), min(max(base + 2, 0), win - 1)
+        w0, w1, w2, w3, c0, c1, c2, c3 = _cubic_taps(i, np.float32(win / w), win)
         for j in range(hin):
             tmp[j, i] = w0 * img[j, c0] + w1 * img[j, c1] + w2 * img[j, c2] + w3 * img[j, c3]
     out = np.empty((h, w), np.float32)
     for j in range(h):  # along y
-        src = sy * (j + np.float32(0.5)) - np.float32(0.5)
-        base = int(np.floor(src))
-        w0, w1, w2, w3 = _cubic_weights(src - base)
-        r0, r1 = min(max(base - 1, 0), hin - 1), min(max(base, 0), hin - 1)
-        r2, r3 = min(max(base + 1, 0), hin - 1), min(max(base + 2, 0), hin - 1)
+        w0, w1, w2, w3, r0, r1, r2, r3 = _cubic_taps(j, np.float32(hin / h), hin)
         for i in range(w):
             out[j, i] = gain * (w0 * tmp[r0, i] + w1 * tmp[r1, i] + w2 * tmp[r2, i] + w3 * tmp[r3, i])
     return out
