@@ -301,3 +301,11 @@ def test_show_png(tmp_path, frames):
     with FrameStore(frames) as fs:
         np.testing.assert_array_equal(image[:H, :, 0], fs.read([2])[0, :, :, 0])  # first frame on top
         np.testing.assert_array_equal(image[H:2 * H, :, 0], fs.read([3])[0, :, :, 0])
+
+
+def test_a_variant_without_groups_gives_an_empty_store(tmp_path, frames):
+    """d3 of a test-only dataset (kitti-mini): no groups, so a valid empty store, not an error."""
+    store = str(tmp_path / "d3.zarr")
+    summary = compute_store(store, {}, "toy", {}, chunk_size=4, progress=False, flow_fn=toy_flow)
+    assert summary["groups"] == {} and summary["chunks_computed"] == 0
+    assert list_groups(store) == []

@@ -117,8 +117,8 @@ def compute_store(
     started = time.perf_counter()
     params = _jsonable(method_params)
     plans = plan_groups(variants, size)
-    if not plans:
-        raise InputError(f"{store}: no variants to compute")
+    if not plans:  # e.g. d3 of a dataset without training sequences: a valid store with no groups
+        log.warning("%s: no groups of this variant in the dataset; writing an empty store", store)
     clean_partials(store)
     root = open_root(store, mode="a")
     root.attrs.update({"layout": LAYOUT})
