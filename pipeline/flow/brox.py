@@ -156,7 +156,8 @@ def _gaussian_taps(sigma: float) -> np.ndarray:
     """Normalised Gaussian taps of radius ceil(3 sigma) (float32); [1] (no smoothing) for sigma 0."""
     if sigma <= 0:
         return np.ones(1, np.float32)
-    taps = np.arange(-max(1, math.ceil(3 * sigma)), max(1, math.ceil(3 * sigma)) + 1, dtype=np.float32)
+    radius = max(1, math.ceil(3 * sigma))
+    taps = np.arange(-radius, radius + 1, dtype=np.float32)
     kernel = np.exp(-0.5 * (taps / np.float32(sigma)) ** 2)
     return (kernel / kernel.sum()).astype(np.float32)
 
@@ -485,26 +486,10 @@ def _level_one(i0, i1, u, v, kernel, alpha, gamma, eps, omega, n_inner, n_solver
 
 
 @_jit
-def _area_matrix_nb(n_out, n_in, factor):  # pragma: no cover - compiled
-    """`_area_matrix` in the kernel: (n_out, n_in) box-filter weights of a side-ratio-`factor` resize."""
-    out = np.zeros((n_out, n_in), np.float32)
-    for k in range(n_out):
-        lo, hi = min(k / factor, n_in - 1.0), (k + 1) / factor
-        total = 0.0
-        for c in range(n_in):
-            overlap = max(min(hi, c + 1.0) - max(lo, float(c)), 0.0)
-            out[k, c] = overlap
-            total += overlap
-        for c in range(n_in):
-            out[k, c] = out[k, c] / total
-    return out
-
-
-@_jit
-def _downsample_nb(img, h, w, factor):  # pragma: no cover - compiled
-    """Box-filter resize (H, W) -> (h, w): rows @ img @ cols.T with the area matrices (their few
-    non-zero weights per output)."""
-    rows, cols = _area_matrix_nb(h, img.shape[0], factor), _area_matrix_nb(w, img.shape[1], factor)
+def _downsample_nb(img, rows, cols):  # pragma: no cover - compiled
+    """Box-filter resize (H, W) -> (h, w): rows @ img @ cols.T with the (h, H) and (w, W) area
+    matrices of `_area_matrix` (their few non-zero weights per output)."""
+    h, w = rows.shape[0], cols.shape[0]
     tmp = np.zeros((h, img.shape[1]), np.float32)
     for j in range(h):
         for a in range(img.shape[0]):
@@ -560,16 +545,18 @@ def _bicubic_nb(img, h, w, gain):  # pragma: no cover - compiled
 
 
 def _flow_one(i0: np.ndarray, i1: np.ndarray, sizes: Sequence[tuple[int, int]], p: BroxParams,
-              kernel: np.ndarray, smoothing: np.ndarray) -> np.ndarray:
+              kernel: np.ndarray, smoothing: np.ndarray,
+              area_matrices: Sequence[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     """The coarse-to-fine estimate of one (H, W) pair in CPU kernels, as `_pyramid_flow` does it in
-    torch ops: (2, H, W) flow. The median filter is OpenCV's (SIMD, GIL released)."""
+    torch ops: (2, H, W) flow. area_matrices: (rows, cols) making each coarser level from the one
+    before. The median filter is OpenCV's (SIMD, GIL released)."""
     import cv2
 
     if smoothing.size > 1:
         i0, i1 = (_correlate(_correlate(x, smoothing, True), smoothing, False) for x in (i0, i1))
     pyramid = [(i0, i1)]
-    for h, w in sizes[1:]:
-        pyramid.append(tuple(_downsample_nb(x, h, w, p.scale_factor) for x in pyramid[-1]))
+    for rows, cols in area_matrices:
+        pyramid.append(tuple(_downsample_nb(x, rows, cols) for x in pyramid[-1]))
     u = np.zeros(sizes[-1], np.float32)
     v = np.zeros_like(u)
     for level in range(len(sizes) - 1, -1, -1):
@@ -594,10 +581,12 @@ def _flow_numba(first: torch.Tensor, second: torch.Tensor, p: BroxParams) -> tor
     sizes = pyramid_sizes(i0.shape[1], i0.shape[2], p)
     kernel = np.array(p.derivative_kernel, np.float32)
     smoothing = _gaussian_taps(p.presmooth_sigma)
+    area = [(_area_matrix(h, finer[0], p.scale_factor), _area_matrix(w, finer[1], p.scale_factor))
+            for finer, (h, w) in zip(sizes, sizes[1:])]
     flow = np.empty((len(i0), 2, *i0.shape[1:]), np.float32)
 
     def one(b: int) -> None:
-        flow[b] = _flow_one(i0[b], i1[b], sizes, p, kernel, smoothing)
+        flow[b] = _flow_one(i0[b], i1[b], sizes, p, kernel, smoothing, area)
 
     if len(i0) == 1:
         one(0)
