@@ -238,3 +238,35 @@ def test_compute_flow_dispatches_flownet_lazily(monkeypatch):
     assert flow.shape == (1, 2, H, W)
     assert calls == {"checkpoint": "model.pt", "device": "cpu", "shape": (1, H, W, 3)}
     assert flow_pkg.METHODS[-1] == "flownet"
+
+
+def test_bf_beats_dis_on_synthetic_ground_truth(tmp_path):
+    """End-point error against the exact flow of the synthetic world at the pipeline's 300x94, pairs
+    at steps 1-3 of two freshly rendered test sequences: BF (pipeline preset) below DIS medium at
+    every step, and far below zero flow (the benchmark's 72 pairs: benchmarks/bench_flow.py)."""
+    import cv2
+
+    from pipeline.datasets.kitti import open_sequence
+    from pipeline.datasets.synthetic import render_dataset, sequence_gt_flow
+
+    root = tmp_path / "raw"
+    render_dataset(root, ("08", "09"), frames=32, width=620, height=188, seed=0, progress=False)
+    for step in (1, 2, 3):
+        first, second, truth, valid = [], [], [], []
+        for sequence in ("08", "09"):
+            paths = open_sequence(root, sequence).image_paths
+            for i in (8, 18, 28):
+                for frames, k in ((first, i), (second, i + step)):
+                    rgb = cv2.imread(str(paths[k]))[..., ::-1]
+                    frames.append(cv2.resize(rgb, (300, 94), interpolation=cv2.INTER_AREA))
+                flow, mask = sequence_gt_flow(root, sequence, i, i + step, 300, 94)
+                truth.append(flow)
+                valid.append(mask)
+        first, second, truth, valid = map(np.stack, (first, second, truth, valid))
+
+        def epe(method: str) -> float:
+            return float(np.sqrt(((compute_flow(first, second, method) - truth) ** 2).sum(1))[valid].mean())
+
+        bf, dis = epe("bf"), epe("dis")
+        zero = float(np.sqrt((truth ** 2).sum(1))[valid].mean())
+        assert bf < dis and bf < 0.6 * zero, (step, bf, dis, zero)
