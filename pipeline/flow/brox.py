@@ -602,8 +602,8 @@ def _flow_numba(first: torch.Tensor, second: torch.Tensor, p: BroxParams) -> tor
 @contextlib.contextmanager
 def _single_torch_thread(device: torch.device) -> Iterator[None]:
     """Run CPU torch ops on one thread: they are many and tiny, and torch's fork-join per op made the
-    torch path 40x slower on a shared 2-core machine (12 s instead of 0.3 s for a 48x96 pair). Batch
-    parallelism comes from the numba kernel's threads instead."""
+    torch path 40x slower on a shared 2-core machine (12 s instead of 0.3 s for a 48x96 pair). Only
+    the torch backend on a CPU runs here; the CPU default (numba) runs pairs on threads of its own."""
     if device.type != "cpu":
         yield
         return
