@@ -74,12 +74,13 @@ flow:
 
 flownet:                  # pretraining of the embedded FlowNet weights
   variant: S              # S | C
-  width: {quick: 0.5, paper: 1.0}   # channel multiplier: the quick profile trains a narrow FlowNetS on CPU
-  steps: {quick: 400, paper: 300000}
+  width: {quick: 0.25, paper: 1.0}  # channel multiplier: the quick profile trains a narrow FlowNetS on CPU
+  steps: {quick: 1200, paper: 300000}
   batch_size: 8
   lr: {quick: 0.001, paper: 0.0001}
+  lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (decays to 0 over the steps)
   size: {quick: [64, 192], paper: [128, 384]}   # training size (H, W), multiples of 64: the inference size
-  driving_fraction: 0.75  # share of pairs from the driving world (the rest FlyingChairs-like)
+  driving_fraction: {quick: 1.0, paper: 0.75}  # share of pairs from the driving world (the rest FlyingChairs-like)
   driving_pairs: {quick: 600, paper: 5000}    # pool of driving-world pairs with exact flow
   chairs_pairs: {quick: 300, paper: null}     # fixed pool of chairs pairs (null: a new pair per sample)
   seed: 0

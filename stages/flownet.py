@@ -22,6 +22,7 @@ def run(params: Params) -> None:
     info = pretrain(
         params.section("flow")["flownet"]["checkpoint"], variant=section["variant"], width=float(section["width"]),
         steps=int(section["steps"]), batch_size=int(section["batch_size"]), lr=float(section["lr"]),
+        lr_schedule=section["lr_schedule"],
         size=(height, width), seed=seed, n_pairs=section.get("chairs_pairs"),
         extra_pairs=cycle_random(pool, seed), extra_fraction=float(section["driving_fraction"]), progress=not quiet(),
     )

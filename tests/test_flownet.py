@@ -16,7 +16,9 @@ from pipeline.flow.flownet.checkpoints import NORMALISATIONS, make_checkpoint, s
 from pipeline.io import sha256_file
 from pipeline.flow.flownet.correlation import correlate, correlation_offsets
 from pipeline.flow.flownet.networks import Layout, build_flownet, normalise_pair
-from pipeline.flow.flownet.pretrain import chairs_test_pairs, flip, mean_epe, multiscale_epe, pretrain, resume_path
+from pipeline.flow.flownet.pretrain import (
+    chairs_test_pairs, flip, learning_rate, mean_epe, multiscale_epe, pretrain, resume_path,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -206,6 +208,27 @@ def test_multiscale_epe_values():
     assert float(multiscale_epe(flows, target, valid)) == pytest.approx(expected)
     valid[:, :, :32] = 0  # the upper half unknown: only the lower half counts, and flow6's one cell drops
     assert float(multiscale_epe(flows, target, valid)) == pytest.approx((expected - 0.005 * 5.0) / 2)
+
+
+def test_learning_rate_schedules():
+    assert [learning_rate(1e-3, "constant", k, 10) for k in (0, 5, 9)] == [1e-3] * 3
+    assert learning_rate(1e-3, "cosine", 0, 10) == pytest.approx(1e-3)
+    assert learning_rate(1e-3, "cosine", 5, 10) == pytest.approx(5e-4)
+    assert learning_rate(1e-3, "cosine", 9, 10) == pytest.approx(1e-3 * (1 - np.cos(np.pi / 10)) / 2)
+    with pytest.raises(InputError, match="unknown learning-rate schedule 'step'"):
+        learning_rate(1e-3, "step", 0, 10)
+
+
+def test_cosine_pretraining_decays_and_resumes_only_into_the_same_length(tmp_path, caplog):
+    settings = dict(variant="S", batch_size=2, size=(64, 64), n_pairs=1, seed=2, progress=False, width=0.125,
+                    lr_schedule="cosine", checkpoint_every=1)
+    info = pretrain(tmp_path / "k.pt", steps=2, **settings)
+    assert info["training"]["lr_schedule"] == "cosine" and info["training"]["steps"] == 2
+    state = torch.load(resume_path(tmp_path / "k.pt"), weights_only=True)
+    assert state["optimizer"]["param_groups"][0]["lr"] == pytest.approx(5e-5)  # step 1 of 2 at lr 1e-4
+    with caplog.at_level("WARNING"):  # a 3-step cosine is another decay: the 2-step state is not used
+        info = pretrain(tmp_path / "k.pt", steps=3, **settings)
+    assert "other settings" in caplog.text and len(info["training"]["losses"]) == 3
 
 
 @pytest.mark.slow

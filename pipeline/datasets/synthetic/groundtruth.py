@@ -69,7 +69,7 @@ def gt_flow(depth_i: np.ndarray, pose_i: np.ndarray, pose_j: np.ndarray, K: np.n
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     finite = np.isfinite(depth_i) & (depth_i > 0)
     z = np.where(finite, depth_i, 1.0)
-    rays = np.linalg.solve(K, np.stack([u.ravel(), v.ravel(), np.ones(u.size)]))
+    rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
     points = rays * z.ravel()
     moved = motion[:3, :3] @ points + motion[:3, 3:4]
     zj = moved[2]

@@ -3,13 +3,14 @@
 FlyingChairs-like pairs (`pipeline.datasets.synthetic.chairs`), optionally mixed with pairs from an
 ``extra_pairs`` iterator (e.g. the synthetic driving world's ground-truth flow), trained as
 FlowNetPytorch trains: multi-scale EPE on flow / div_flow with weights 0.32 .. 0.005 (flow2 ..
-flow6), targets area-downsampled, Adam. Augmentation: photometric jitter and flips (with the flow
+flow6), targets area-downsampled, Adam at a constant rate or on a cosine decay (`learning_rate`). Augmentation: photometric jitter and flips (with the flow
 sign changed). Resumable: the optimiser, step and RNG states live in ``<out stem>.resume.pt``,
 written atomically every ``checkpoint_every`` steps; the final model is the project checkpoint
 format (`checkpoints.make_checkpoint`, source "pretrained", clement normalisation).
 """
 
 import logging
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -118,6 +119,20 @@ def _batch(rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_f
     return normalise_pair(images[0], images[1], NORMALISATIONS["pretrained"]), target, valid
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def learning_rate(lr: float, schedule: str, step: int, steps: int) -> float:
+    """Rate of step ``step`` (0-based) of ``steps``: ``lr`` throughout (constant), or the cosine decay
+    lr * (1 + cos(pi * step / steps)) / 2 from lr to nearly 0 (cosine; short runs end far lower in
+    loss with it)."""
+    if schedule == "constant":
+        return lr
+    if schedule == "cosine":
+        return lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+    raise InputError(f"unknown learning-rate schedule {schedule!r}: expected one of {', '.join(LR_SCHEDULES)}")
+
+
 def resume_path(out: Path) -> Path:
     """Where the training state of ``out`` lives (optimiser, step, RNG states, loss history)."""
     return out.with_name(out.stem + ".resume.pt")
@@ -129,6 +144,7 @@ def pretrain(
     steps: int = 200,
     batch_size: int = 4,
     lr: float = 1e-4,
+    lr_schedule: str = "constant",
     size: tuple[int, int] = (64, 128),
     render_size: tuple[int, int] | None = None,
     seed: int = 0,
@@ -144,7 +160,8 @@ def pretrain(
 ) -> dict:
     """Train FlowNet from scratch on synthetic pairs and write the project checkpoint ``out``.
 
-    size: training crop (H, W), multiples of 64. render_size: chairs pairs are rendered at this
+    size: training crop (H, W), multiples of 64. lr_schedule: constant | cosine (`learning_rate`;
+    a cosine run resumes only into the same number of steps). render_size: chairs pairs are rendered at this
     size (default ``size``) and cropped; their motions scale with the render size. n_pairs: train
     on a fixed set of that many chairs pairs (None: a new pair for every sample). extra_pairs: an iterator of (img1, img2, flow)
     pairs (flow may be non-finite where unknown) used for a fraction ``extra_fraction`` of the
@@ -162,8 +179,10 @@ def pretrain(
         "variant": variant, "batch_size": batch_size, "lr": lr, "size": list(size),
         "render_size": list(render_size), "seed": seed,
         "batch_norm": batch_norm, "width": float(width), "n_pairs": n_pairs,
-        "extra_fraction": extra_fraction if extra_pairs else 0.0,
+        "extra_fraction": extra_fraction if extra_pairs else 0.0, "lr_schedule": lr_schedule,
+        **({"steps": steps} if lr_schedule != "constant" else {}),
     }
+    learning_rate(lr, lr_schedule, 0, steps)  # an unknown schedule fails before any work
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -172,7 +191,8 @@ def pretrain(
         for name in ("predict_flow6", "predict_flow5", "predict_flow4", "predict_flow3", "predict_flow2"):
             getattr(model, name).weight.zero_()
     optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)  # fused: 3-5x faster on CPU
-    fixed_pairs = [render_chairs_pair(rng, *render_size) for _ in range(n_pairs)] if n_pairs else None
+    chairs_needed = extra_pairs is None or extra_fraction < 1.0
+    fixed_pairs = [render_chairs_pair(rng, *render_size) for _ in range(n_pairs)] if n_pairs and chairs_needed else None
     step, losses = 0, []
 
     state_file = resume_path(out)
@@ -205,6 +225,8 @@ def pretrain(
             x, target, valid = _batch(
                 rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_fraction, device
             )
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(lr, lr_schedule, step, steps)
             loss = multiscale_epe(model(x), target, valid)
             optimizer.zero_grad()
             loss.backward()
