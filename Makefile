@@ -3,15 +3,17 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
+UV ?= uv==0.13.15
 export DVC_NO_ANALYTICS := 1
 
 .PHONY: install run test bench clean
 
+# pip takes the CPU torch wheel from this machine's disk; uv then installs the rest in seconds (pip
+# needs about a minute), and pip does it where uv cannot reach the index.
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q "$(TORCH)"
-	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q "$(TORCH)" "$(UV)"
+	$(VENV)/bin/uv pip install -q --python $(PY) -e ".[dev]" || $(PY) -m pip install -q -e ".[dev]"
 	touch $@
 
 install: $(VENV)/.installed

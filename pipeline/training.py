@@ -51,6 +51,20 @@ T = TypeVar("T")
 Batch = tuple[torch.Tensor, torch.Tensor]
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def learning_rate(lr: float, schedule: str, step: int, steps: int) -> float:
+    """Rate of step ``step`` (0-based) of ``steps``: ``lr`` throughout (constant), or the cosine decay
+    lr * (1 + cos(pi * step / steps)) / 2 from lr to nearly 0 (cosine; short runs end far lower in
+    loss with it)."""
+    if schedule == "constant":
+        return lr
+    if schedule == "cosine":
+        return lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
+    raise InputError(f"unknown learning-rate schedule {schedule!r}: expected one of {', '.join(LR_SCHEDULES)}")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Everything that decides the trained weights (plus `epochs`, which a resumed run may extend).
@@ -59,6 +73,8 @@ class TrainConfig:
     Validation: groups of `val_sequences` (sequence names such as "07"), and/or `val_fraction`
     of every other group's chunks (chosen by the seed). mirror: left-right mirroring of half the
     training pairs (`ChunkLoader`), which doubles the data and balances left and right turns.
+    lr_schedule: constant, or cosine (`learning_rate`) per batch over all `epochs`; a cosine run
+    depends on `epochs`, so only then is it part of the digest and a longer run starts afresh.
     """
 
     arch: Arch = "lsvo"
@@ -79,13 +95,16 @@ class TrainConfig:
     buffer_chunks: int = 4
     amp: bool = True
     mirror: bool = False
+    lr_schedule: str = "constant"
 
     def digest(self, sources: Sequence[tuple[str, str]], data: Sequence[dict] = ()) -> str:
         """sha256 of the configuration without `epochs`, of the (store, group) sources and of what
         identifies their content (`data`: each group's flow method, parameters and source checksum),
         so that a resume never continues on weights trained from other flow."""
         fields = dataclasses.asdict(self)
-        fields.pop("epochs")
+        if self.lr_schedule == "constant":
+            fields.pop("lr_schedule")  # digests of constant-rate runs stay what they were
+            fields.pop("epochs")
         fields["val_sequences"] = list(self.val_sequences)
         text = json.dumps({"config": fields, "sources": [list(s) for s in sources], "data": list(data)},
                           sort_keys=True, default=str)
@@ -392,12 +411,16 @@ def train(
         else:
             log.warning("%s: written with another configuration; training afresh", path)
     show = interactive() if progress is None else progress
+    learning_rate(config.lr, config.lr_schedule, 0, 1)  # an unknown schedule fails before any work
     for epoch in range(len(history), config.epochs):
         began = time.perf_counter()
         model.train()
         label = f"epoch {epoch + 1}/{config.epochs}"
+        first_step = epoch * len(loader)
+        rates = (learning_rate(config.lr, config.lr_schedule, first_step + k, config.epochs * len(loader))
+                 for k in range(len(loader)))
         train_losses = _run_epoch(model, loader.epoch(epoch), len(loader), losses, device_, amp, label, show,
-                                  optimizer=optimizer, scaler=scaler)
+                                  optimizer=optimizer, scaler=scaler, rates=rates)
         row = {"epoch": epoch + 1, **{f"train_{k}": v for k, v in train_losses.items()}}
         if val_loader is not None:
             model.eval()
@@ -434,8 +457,10 @@ def _run_epoch(
     show: bool,
     optimizer: torch.optim.Optimizer | None = None,
     scaler: torch.amp.GradScaler | None = None,
+    rates: Iterator[float] | None = None,
 ) -> dict[str, float]:
-    """One pass; trains when given an optimizer. Returns the sample-weighted mean of each loss."""
+    """One pass; trains when given an optimizer, at the learning rate `rates` yields for each batch
+    (None: the optimizer's own). Returns the sample-weighted mean of each loss."""
     sums = dict.fromkeys(LOSS_KEYS, 0.0)
     seen = 0
     with _progress_bar(show, label, total) as advance:
@@ -446,6 +471,10 @@ def _run_epoch(
                 pose, recon = model(x)
             terms = total_loss(pose, y, recon, x, **losses)
             if optimizer is not None:
+                if rates is not None:
+                    rate = next(rates)
+                    for group in optimizer.param_groups:
+                        group["lr"] = rate
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(terms["loss"]).backward()
                 scaler.step(optimizer)

@@ -217,3 +217,30 @@ def test_resize_flow_scales_and_masks():
     assert out.shape == (2, 10, 20) and not ok[0, 0] and ok.sum() == 199
     np.testing.assert_allclose(out[0, ok], 2.0)
     np.testing.assert_allclose(out[1, ok], -1.0)
+
+
+def test_driving_pairs_are_exact_and_do_not_depend_on_threads(tiny):
+    from pipeline.datasets.synthetic.pairs import driving_pairs
+    from pipeline.frames import resize
+
+    pairs = driving_pairs(tiny, ["00", "05"], 80, 24, 6, steps=(2,), seed=3, workers=2)
+    serial = driving_pairs(tiny, ["00", "05"], 80, 24, 6, steps=(2,), seed=3, workers=1)
+    for (a, b, flow), (a1, b1, flow1) in zip(pairs, serial):
+        np.testing.assert_array_equal(a, a1)
+        np.testing.assert_array_equal(flow, flow1)
+        assert a.shape == b.shape == (24, 80, 3) and flow.shape == (2, 24, 80) and flow.dtype == np.float32
+        assert np.isnan(flow).any() and np.isfinite(flow).mean() > 0.5  # NaN where the GT is unknown
+    # Each pair is frames (i, i + 2) of a sequence at 80x24 with the GT flow at that size.
+    seq = open_sequence(tiny, "05")
+    depth = load_depth(tiny, "05")
+    found = 0
+    for i in range(N - 2):
+        first = resize(cv2.imread(str(seq.image_paths[i]))[..., ::-1], 80, 24)
+        for a, b, flow in pairs:
+            if np.array_equal(a, first):
+                truth, valid = gt_flow_at_size(depth[i], seq.poses[i], seq.poses[i + 2], seq.camera[:, :3], 80, 24,
+                                               depth[i + 2])
+                np.testing.assert_array_equal(np.isfinite(flow[0]), valid)
+                np.testing.assert_allclose(flow[:, valid], truth[:, valid], atol=1e-6)
+                found += 1
+    assert found >= 1

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +20,8 @@ from pipeline.flowstore import open_flow_group
 from pipeline.geometry import pose_to_target, target_to_pose, trajectory_from_targets
 from pipeline.predict import Predictor, predict_targets, predict_to_file, predict_trajectory
 from pipeline.training import (
-    ChunkLoader, TrainConfig, batch_transform, cpu_has_native_bf16, data_identity, load_checkpoint, open_sources,
-    prefetch, split_chunks, train,
+    ChunkLoader, TrainConfig, batch_transform, cpu_has_native_bf16, data_identity, learning_rate, load_checkpoint,
+    open_sources, prefetch, split_chunks, train,
 )
 
 H, W = 40, 56  # the smallest round size both networks accept
@@ -165,9 +166,10 @@ def test_resume_equals_uninterrupted_and_is_deterministic(store, tmp_path):
     assert other[0]["train_loss"] != straight[0]["train_loss"]
 
 
-def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, monkeypatch):
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, monkeypatch, schedule):
     sources = [(store, "00_d1")]
-    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=3)
+    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=3, lr_schedule=schedule)
     straight = train(sources, tmp_path / "a", config, num_threads=1)
     real = ChunkLoader.batches
 
@@ -187,6 +189,22 @@ def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, mon
     assert without_seconds(resumed) == without_seconds(straight)
     a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_cosine_schedule_decays_per_batch_and_ties_the_weights_to_the_epochs(store, tmp_path):
+    sources = [(store, "00_d1")]
+    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=2, lr=1e-3, lr_schedule="cosine")
+    train(sources, tmp_path / "a", config, num_threads=1)
+    state = load_checkpoint(tmp_path / "a" / "model.pt")
+    total = 2 * math.ceil(14 / config.batch_size)  # two epochs of 00_d1's 14 pairs
+    last = state["optimizer"]["param_groups"][0]["lr"]
+    assert last == pytest.approx(learning_rate(1e-3, "cosine", total - 1, total)) and last < 1e-4
+    data = [{"x": 1}]
+    assert config.digest(sources, data) != dataclasses.replace(config, epochs=3).digest(sources, data)
+    constant = dataclasses.replace(config, lr_schedule="constant")
+    assert constant.digest(sources, data) == dataclasses.replace(constant, epochs=3).digest(sources, data)
+    with pytest.raises(InputError, match="unknown learning-rate schedule"):
+        train(sources, tmp_path / "b", dataclasses.replace(config, lr_schedule="linear"), num_threads=1)
 
 
 def test_log_csv_and_checkpoint_contents(store, tmp_path):

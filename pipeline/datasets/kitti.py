@@ -112,7 +112,7 @@ def image_paths(folder: Path) -> list[Path]:
         raise InputError(f"{folder}: image folder not found")
     files = sorted(p for p in folder.iterdir() if p.is_file())
     frames = [p for p in files if re.fullmatch(r"\d{6}\.png", p.name)]
-    extra = [p.name for p in files if p not in frames]
+    extra = sorted({p.name for p in files} - {p.name for p in frames})
     if extra:
         raise InputError(f"{folder}: unexpected files {extra[:3]}{' ...' if len(extra) > 3 else ''}")
     if not frames:

@@ -8,6 +8,7 @@ frames the flow stage reads are, flow from `gt_flow_at_size` with NaN where it i
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -21,21 +22,30 @@ Pair = tuple[np.ndarray, np.ndarray, np.ndarray]  # img1 (H, W, 3) uint8, img2, 
 
 
 def driving_pairs(root: Path, sequences: Sequence[str], width: int, height: int, count: int,
-                  steps: Sequence[int] = (1, 2, 3), seed: int = 0) -> list[Pair]:
-    """`count` deterministic random (img1, img2, flow) pairs at (height, width) from rendered sequences."""
+                  steps: Sequence[int] = (1, 2, 3), seed: int = 0, workers: int = 2) -> list[Pair]:
+    """`count` deterministic random (img1, img2, flow) pairs at (height, width) from rendered sequences.
+
+    The picks are drawn first, then built on `workers` threads (PNG decoding and the numpy of the
+    GT flow release the GIL); the result does not depend on `workers`.
+    """
     rng = np.random.default_rng(seed)
     opened = [open_sequence(Path(root), name) for name in sequences]
-    pairs = []
+    picks = []
     for _ in range(count):
         sequence = opened[int(rng.integers(len(opened)))]
         step = int(steps[int(rng.integers(len(steps)))])
-        i = int(rng.integers(len(sequence) - step))
+        picks.append((sequence, int(rng.integers(len(sequence) - step)), step))
+
+    def build(pick) -> Pair:
+        sequence, i, step = pick
         depth = load_depth(root, sequence.name, [i, i + step])
         flow, valid = gt_flow_at_size(depth[0], sequence.poses[i], sequence.poses[i + step], sequence.camera[:, :3],
                                       width, height, depth[1])
         images = [resize(read_image(sequence.image_paths[k], color=True), width, height) for k in (i, i + step)]
-        pairs.append((images[0], images[1], np.where(valid[None], flow, np.nan).astype(np.float32)))
-    return pairs
+        return images[0], images[1], np.where(valid[None], flow, np.nan).astype(np.float32)
+
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        return list(pool.map(build, picks))
 
 
 def cycle_random(pairs: Sequence[Pair], seed: int = 0) -> Iterator[Pair]:

@@ -10,7 +10,6 @@ format (`checkpoints.make_checkpoint`, source "pretrained", clement normalisatio
 """
 
 import logging
-import math
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -23,6 +22,7 @@ from tqdm import tqdm
 from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
 from pipeline.io import interactive, retain_freed_memory
+from pipeline.training import learning_rate
 
 from . import default_device, infer_flow
 from .checkpoints import NORMALISATIONS, read_torch_file, checkpoint_info, make_checkpoint, save_checkpoint
@@ -117,20 +117,6 @@ def _batch(rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_f
     target = torch.from_numpy(np.stack(flows)).to(device)
     valid = torch.isfinite(target).all(dim=1, keepdim=True).float()
     return normalise_pair(images[0], images[1], NORMALISATIONS["pretrained"]), target, valid
-
-
-LR_SCHEDULES = ("constant", "cosine")
-
-
-def learning_rate(lr: float, schedule: str, step: int, steps: int) -> float:
-    """Rate of step ``step`` (0-based) of ``steps``: ``lr`` throughout (constant), or the cosine decay
-    lr * (1 + cos(pi * step / steps)) / 2 from lr to nearly 0 (cosine; short runs end far lower in
-    loss with it)."""
-    if schedule == "constant":
-        return lr
-    if schedule == "cosine":
-        return lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
-    raise InputError(f"unknown learning-rate schedule {schedule!r}: expected one of {', '.join(LR_SCHEDULES)}")
 
 
 def resume_path(out: Path) -> Path:
