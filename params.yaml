@@ -98,7 +98,8 @@ train:
     epochs: {quick: 3, paper: 100}   # quick: the CPU budget (~22 s an epoch on 2 cores with bf16)
     batch_size: 32
     lr: 0.001
-    beta: 20
+    lr_schedule: cosine   # constant | cosine (per batch, to 0 at the last epoch)
+    beta: 1000            # rotation weight: rotations (rad) vary ~70x less than translations (m)
     flow_weight: 1.0      # lambda: total = pose + lambda * flow
     flow_loss: signed     # signed | clipped (the published code)
     pose_loss: paper      # paper | published
@@ -106,7 +107,8 @@ train:
     epochs: {quick: 6, paper: 100}
     batch_size: 32
     lr: 0.001
-    beta: 20
+    lr_schedule: cosine
+    beta: 1000
     pose_loss: paper
 
 baseline:

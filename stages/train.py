@@ -18,7 +18,7 @@ def config(params: Params, arch: str) -> TrainConfig:
         rotation=section["rotation"], pose_loss=net.get("pose_loss", "paper"), beta=net.get("beta"),
         flow_loss=net.get("flow_loss", "signed"), flow_weight=float(net.get("flow_weight", 1.0)),
         val_fraction=float(section["val_fraction"]), mirror=bool(section.get("mirror", False)),
-        lr_schedule=net.get("lr_schedule", "constant"),
+        lr_schedule=net["lr_schedule"],
     )
 
 

@@ -31,6 +31,7 @@ TINY = {
     "synth.width": 310,
     "synth.height": 94,
     "flownet.steps": 3,
+    "flownet.driving_pairs": 24,
     "flownet.size": [64, 128],
     "train.stvo.epochs": 2,  # two, so that a run killed after its first epoch has one to resume
     "train.lsvo.epochs": 1,
