@@ -54,7 +54,7 @@ stages:
 
   flow:
     matrix:
-      method: [bf, dis]
+      method: ${flow.methods}
       variant: [d1, d2, d3]
     cmd: lsvo flow compute --method ${item.method} --variant ${item.variant}
     deps:
@@ -69,7 +69,7 @@ stages:
 
   flow_blur:
     matrix:
-      method: [bf, dis]
+      method: ${flow.methods}
     cmd: lsvo flow compute --method ${item.method} --variant d2blur
     deps:
       - data/variants/${dataset}/blur

@@ -59,6 +59,7 @@ blur:
   at: native              # native (before resizing, the paper) | resized
 
 flow:
+  methods: [bf]           # classic flows stored for every variant: bf, and dis / farneback for analysts
   chunk: 64               # pairs per Zarr chunk
   dtype: int16            # int16 (fixed point, 0.01 px, Blosc lz4: 3.7x smaller) | float16
   scheduler: null         # null = local threads; "processes"; or a Dask scheduler address tcp://host:port

@@ -1,4 +1,5 @@
-"""Flow accuracy and speed: BF (both presets), DIS and Farneback at the pipeline's 300x94.
+"""Flow accuracy and speed: BF (both presets), DIS, Farneback and (once the pipeline has trained it)
+the embedded FlowNet at the pipeline's 300x94.
 
 Accuracy: end-point error against the real Middlebury stereo pair shipped with scikit-image
 (``skimage.data.stereo_motorcycle``: flow left -> right is minus the disparity, v = 0), and against
@@ -35,6 +36,19 @@ CASES = {  # name -> (method, params)
     "dis-medium": ("dis", {"preset": "medium"}),
     "farneback": ("farneback", {}),
 }
+
+
+def cases() -> dict:
+    """CASES, plus ``flownet`` with the pipeline's settings (`flow.flownet` of params.yaml) when its
+    checkpoint exists."""
+    from pipeline.config import Params
+
+    flownet = dict(Params.load(ROOT / "params.yaml").section("flow")["flownet"])
+    checkpoint = ROOT / flownet.pop("checkpoint")
+    flownet.pop("batch_size", None)  # the benchmark sets its own
+    if not checkpoint.is_file():
+        return CASES
+    return {**CASES, "flownet": ("flownet", {"checkpoint": str(checkpoint), **flownet})}
 
 
 def motorcycle_pair(height: int = SIZE[0], width: int = SIZE[1]):
@@ -107,7 +121,7 @@ def run(batch_sizes: tuple[int, ...] = (1, 64)) -> dict:
     first, second, truth, valid = motorcycle_pair()
     results = {"size": list(SIZE), "machine": _machine(), "cases": {}}
     synthetic = {(split, step): synthetic_pairs(split, step) for split in SPLITS for step in STEPS}
-    for name, (method, params) in CASES.items():
+    for name, (method, params) in cases().items():
         row = {"method": method, "params": params}
         row["motorcycle_epe"] = endpoint_error(compute_flow(first, second, method, **params)[0], truth, valid)
         for (split, step), pairs in synthetic.items():

@@ -10,6 +10,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from pipeline.config import DATA, DatasetSpec
 from pipeline.io import interactive
 
 log = logging.getLogger("lsvo")
@@ -69,3 +70,8 @@ def record_resources(command: str) -> Iterator[None]:
     if os.environ.get("LSVO_STAGE_LOG"):
         with open(os.environ["LSVO_STAGE_LOG"], "a") as out:
             out.write(json.dumps({"command": command, "seconds": round(seconds, 2), "peak_mb": round(peak_mb)}) + "\n")
+
+
+def store_path(spec: DatasetSpec, method: str, variant: str) -> str:
+    """The flow store of one dataset, method and variant (one DVC output each)."""
+    return str(DATA / "flow" / spec.name / method / f"{variant}.zarr")

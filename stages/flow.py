@@ -2,15 +2,10 @@
 
 from __future__ import annotations
 
-from pipeline.config import DATA, DatasetSpec, Params
+from pipeline.config import Params
 from pipeline.flowstore import compute_store
 from pipeline.variants import BLURRED, read_index, select
-from stages.common import log, quiet
-
-
-def store_path(spec: DatasetSpec, method: str, variant: str) -> str:
-    """The flow store of one dataset, method and variant (one DVC output each)."""
-    return str(DATA / "flow" / spec.name / method / f"{variant}.zarr")
+from stages.common import log, quiet, store_path
 
 
 def run(params: Params, method: str, variant: str, scheduler: str | None = None) -> None:

@@ -7,8 +7,7 @@ from pipeline.datasets.kitti import write_poses
 from pipeline.frames import FrameStore
 from pipeline.io import atomic_path
 from pipeline.predict import Predictor
-from stages.common import TESTS, log, parse_run
-from stages.flow import store_path
+from stages.common import TESTS, log, parse_run, store_path
 
 
 def run(params: Params, run_name: str) -> None:

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from pipeline.config import DATA, Params
 from pipeline.training import TrainConfig, train
-from stages.common import TRAININGS, log, parse_run, quiet
-from stages.flow import store_path
+from stages.common import TRAININGS, log, parse_run, quiet, store_path
 
 
 def config(params: Params, arch: str) -> TrainConfig:

@@ -107,7 +107,7 @@ def project(tmp_path_factory) -> Path:
     project = make_project(tmp_path_factory.mktemp("pipeline"))
     ran = repro(project)
     assert {"data", "prepare", "variants", "blur", "flownet_pretrain", "baseline", "evaluate", "report"} <= set(ran)
-    assert len(ran) == 36
+    assert len(ran) == 32
     return project
 
 
@@ -133,7 +133,7 @@ def test_blur_radius_reruns_only_the_blurred_branch(project):
     params["blur"]["radius"] = 5
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     ran = set(repro(project))
-    assert ran == {"blur", "flow_blur@bf", "flow_blur@dis", "flow_flownet_blur", "baseline",
+    assert ran == {"blur", "flow_blur@bf", "flow_flownet_blur", "baseline",
                    *(f"predict_d1d3@{f}-{a}" for f in ("bf", "flownet") for a in ("stvo", "lsvo")),
                    "evaluate", "report"}
 

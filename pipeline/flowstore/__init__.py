@@ -36,11 +36,19 @@ Readers: `open_flow_group` (read whole chunks: `g.read(*g.chunk_bounds()[k])`), 
 `open_xarray`, `list_groups`, `info_table`, `show_png`.
 """
 
-from pipeline.flowstore.compute import compute_store, plan_groups
-from pipeline.flowstore.layout import ENCODINGS
-from pipeline.flowstore.read import FlowGroup, info_table, list_groups, open_dask, open_flow_group, open_xarray, show_png
+from importlib import import_module
 
-__all__ = [
-    "ENCODINGS", "FlowGroup", "compute_store", "info_table", "list_groups", "open_dask", "open_flow_group",
-    "open_xarray", "plan_groups", "show_png",
-]
+# Where each name lives. They are imported on first use (PEP 562), so that readers (training,
+# prediction) do not pay for the writer's Dask and numba imports, about a second per process.
+_HOMES = {
+    "compute_store": "compute", "plan_groups": "compute", "ENCODINGS": "layout", "FlowGroup": "read",
+    "info_table": "read", "list_groups": "read", "open_dask": "read", "open_flow_group": "read",
+    "open_xarray": "read", "show_png": "read",
+}
+__all__ = sorted(_HOMES)
+
+
+def __getattr__(name: str):
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"pipeline.flowstore.{_HOMES[name]}"), name)

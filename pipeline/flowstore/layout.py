@@ -15,7 +15,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlparse
 
-import numba
 import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
@@ -96,18 +95,13 @@ def encode(flow: np.ndarray, encoding: str) -> np.ndarray:
     dtype, scale, _ = ENCODINGS[encoding]
     limit = value_limit(encoding)
     if dtype.kind == "i":
+        from pipeline.flowstore.kernels import to_fixed  # numba: only writers compile it
+
         out = np.empty(flow.shape, dtype)
-        _to_fixed(np.ascontiguousarray(flow, dtype=np.float32).ravel(), np.float32(1 / scale), np.float32(limit),
+        to_fixed(np.ascontiguousarray(flow, dtype=np.float32).ravel(), np.float32(1 / scale), np.float32(limit),
                   out.ravel())
         return out
     return np.clip(flow, -limit, limit).astype(dtype)
-
-
-@numba.njit(cache=True, nogil=True)
-def _to_fixed(values, inverse_scale, limit, out):  # pragma: no cover - compiled
-    """out = clip(rint(values * inverse_scale), -limit, limit) in one pass (numpy needs four)."""
-    for i in range(values.size):
-        out[i] = min(max(np.rint(values[i] * inverse_scale), -limit), limit)
 
 
 def value_limit(encoding: str) -> float:
