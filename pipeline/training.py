@@ -98,7 +98,7 @@ class TrainConfig:
     lr_schedule: str = "constant"
 
     def digest(self, sources: Sequence[tuple[str, str]], data: Sequence[dict] = ()) -> str:
-        """sha256 of the configuration without `epochs`, of the (store, group) sources and of what
+        """sha256 of the configuration (without `epochs` at a constant rate), of the (store, group) sources and of what
         identifies their content (`data`: each group's flow method, parameters and source checksum),
         so that a resume never continues on weights trained from other flow."""
         fields = dataclasses.asdict(self)
