@@ -65,6 +65,12 @@ def learning_rate(lr: float, schedule: str, step: int, steps: int) -> float:
     raise InputError(f"unknown learning-rate schedule {schedule!r}: expected one of {', '.join(LR_SCHEDULES)}")
 
 
+def set_learning_rate(optimizer: torch.optim.Optimizer, rate: float) -> None:
+    """Every parameter group of `optimizer` at `rate` from its next step on."""
+    for group in optimizer.param_groups:
+        group["lr"] = rate
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Everything that decides the trained weights (plus `epochs`, which a resumed run may extend).
@@ -472,9 +478,7 @@ def _run_epoch(
             terms = total_loss(pose, y, recon, x, **losses)
             if optimizer is not None:
                 if rates is not None:
-                    rate = next(rates)
-                    for group in optimizer.param_groups:
-                        group["lr"] = rate
+                    set_learning_rate(optimizer, next(rates))
                 optimizer.zero_grad(set_to_none=True)
                 scaler.scale(terms["loss"]).backward()
                 scaler.step(optimizer)

@@ -205,9 +205,9 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
         {k: v for k, v in theirs.items() if k not in from_flownet}
     assert set(ours) == set(theirs)
     for path in sorted(p for p in from_flownet if p.endswith(".zarr")):
-        for group in zarr.open_group(str(other / path), mode="r").group_keys():
-            a = zarr.open_group(str(other / path), mode="r")[group]["flow"][:].astype(np.int32)
-            b = zarr.open_group(str(project / path), mode="r")[group]["flow"][:].astype(np.int32)
+        stores = [zarr.open_group(str(root / path), mode="r") for root in (other, project)]
+        for group in stores[1].group_keys():
+            a, b = (store[group]["flow"][:].astype(np.int32) for store in stores)
             assert np.abs(a - b).max() <= 2, (path, group)  # int16 steps of 0.01 px
     metrics = [json.loads((p / "data/report/synthetic/metrics.json").read_text()) for p in (other, project)]
     for experiment, columns in metrics[1].items():

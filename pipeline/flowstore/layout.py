@@ -99,7 +99,7 @@ def encode(flow: np.ndarray, encoding: str) -> np.ndarray:
 
         out = np.empty(flow.shape, dtype)
         to_fixed(np.ascontiguousarray(flow, dtype=np.float32).ravel(), np.float32(1 / scale), np.float32(limit),
-                  out.ravel())
+                 out.ravel())
         return out
     return np.clip(flow, -limit, limit).astype(dtype)
 

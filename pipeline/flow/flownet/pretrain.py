@@ -3,8 +3,8 @@
 FlyingChairs-like pairs (`pipeline.datasets.synthetic.chairs`), optionally mixed with pairs from an
 ``extra_pairs`` iterator (e.g. the synthetic driving world's ground-truth flow), trained as
 FlowNetPytorch trains: multi-scale EPE on flow / div_flow with weights 0.32 .. 0.005 (flow2 ..
-flow6), targets area-downsampled, Adam at a constant rate or on a cosine decay (`learning_rate`). Augmentation: photometric jitter and flips (with the flow
-sign changed). Resumable: the optimiser, step and RNG states live in ``<out stem>.resume.pt``,
+flow6), targets area-downsampled, Adam at a constant rate or on a cosine decay (`learning_rate`).
+Augmentation: photometric jitter and flips (with the flow sign changed). Resumable: the optimiser, step and RNG states live in ``<out stem>.resume.pt``,
 written atomically every ``checkpoint_every`` steps; the final model is the project checkpoint
 format (`checkpoints.make_checkpoint`, source "pretrained", clement normalisation).
 """
@@ -22,7 +22,7 @@ from tqdm import tqdm
 from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
 from pipeline.io import interactive, retain_freed_memory
-from pipeline.training import learning_rate
+from pipeline.training import learning_rate, set_learning_rate
 
 from . import default_device, infer_flow
 from .checkpoints import NORMALISATIONS, read_torch_file, checkpoint_info, make_checkpoint, save_checkpoint
@@ -147,8 +147,8 @@ def pretrain(
     """Train FlowNet from scratch on synthetic pairs and write the project checkpoint ``out``.
 
     size: training crop (H, W), multiples of 64. lr_schedule: constant | cosine (`learning_rate`;
-    a cosine run resumes only into the same number of steps). render_size: chairs pairs are rendered at this
-    size (default ``size``) and cropped; their motions scale with the render size. n_pairs: train
+    a cosine run resumes only into the same number of steps). render_size: chairs pairs are
+    rendered at this size (default ``size``) and cropped; their motions scale with the render size. n_pairs: train
     on a fixed set of that many chairs pairs (None: a new pair for every sample). extra_pairs: an iterator of (img1, img2, flow)
     pairs (flow may be non-finite where unknown) used for a fraction ``extra_fraction`` of the
     samples; its position is not part of the resume state. width: the channel-width multiplier
@@ -211,8 +211,7 @@ def pretrain(
             x, target, valid = _batch(
                 rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_fraction, device
             )
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate(lr, lr_schedule, step, steps)
+            set_learning_rate(optimizer, learning_rate(lr, lr_schedule, step, steps))
             loss = multiscale_epe(model(x), target, valid)
             optimizer.zero_grad()
             loss.backward()
