@@ -95,6 +95,7 @@ train:
   seed: 0
   val_fraction: 0.1
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
+  checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
     epochs: {quick: 3, paper: 100}   # quick: the CPU budget (~22 s an epoch on 2 cores with bf16)
     batch_size: 32

@@ -18,7 +18,7 @@ from pipeline import geometry
 from pipeline.datasets.kitti import write_poses
 from pipeline.errors import InputError
 from pipeline.models import build_model
-from pipeline.training import Chunk, ChunkLoader, batch_transform, load_checkpoint, open_sources
+from pipeline.training import Chunk, ChunkLoader, autocast_dtype, batch_transform, load_checkpoint, open_sources
 
 
 @dataclasses.dataclass
@@ -81,8 +81,10 @@ class Predictor:
         state = self.state
         transform = batch_transform(state["encoding"], state["flow_scale"], "euler", state["color_max_norm"])
         device = next(self.model.parameters()).device
+        amp = autocast_dtype(device) if state.get("config", {}).get("amp", True) else None
         out = [np.zeros((0, state["output_size"]))]
-        with torch.inference_mode():
+        # The precision the network trained in: bfloat16 convolutions make LS-VO inference ~3x faster on a CPU.
+        with torch.inference_mode(), torch.autocast(device.type, dtype=amp, enabled=amp is not None):
             for x, _ in ChunkLoader([source], chunks, batch_size, transform).epoch():
                 pose, _ = self.model(x.to(device).contiguous(memory_format=torch.channels_last))
                 out.append(pose.double().cpu().numpy())

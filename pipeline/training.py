@@ -366,6 +366,7 @@ def train(
     num_threads: int | None = None,
     progress: bool | None = None,
     resume: bool = True,
+    checkpoint_seconds: float = 60.0,
 ) -> list[dict]:
     """Train on the (store, group) `sources`; writes out_dir/model.pt and out_dir/log.csv.
 
@@ -374,6 +375,9 @@ def train(
     num_threads: torch CPU threads, default all physical cores. progress: None shows a bar only
     on a terminal outside CI. resume: continue from out_dir/model.pt when it was written with the
     same configuration (`TrainConfig.digest`); a different configuration starts afresh.
+    checkpoint_seconds: after an epoch, the checkpoint is written when this long has passed since
+    the last write (and always after the last epoch): a crash loses at most that much work, and
+    short epochs do not each write hundreds of MB (fc1's weights and their Adam moments).
     Returns the per-epoch log rows (also in log.csv).
     """
     torch.set_num_threads(num_threads or physical_cores())
@@ -418,6 +422,7 @@ def train(
             log.warning("%s: written with another configuration; training afresh", path)
     show = interactive() if progress is None else progress
     learning_rate(config.lr, config.lr_schedule, 0, 1)  # an unknown schedule fails before any work
+    saved = time.perf_counter()
     for epoch in range(len(history), config.epochs):
         began = time.perf_counter()
         model.train()
@@ -437,15 +442,17 @@ def train(
         row["seconds"] = round(time.perf_counter() - began, 3)
         history.append(row)
         log.info("%s: %s", label, ", ".join(f"{k} {v:.6g}" for k, v in row.items() if k != "epoch"))
-        save_checkpoint(path, {
-            "format": CHECKPOINT_FORMAT, "arch": config.arch, "input_shape": input_shape,
-            "output_size": output_size, "encoding": config.encoding, "flow_scale": config.flow_scale,
-            "color_max_norm": config.color_max_norm,
-            "rotation": config.rotation, "config": dataclasses.asdict(config), "config_hash": digest,
-            "sources": [list(s) for s in sources], "epoch": epoch + 1, "history": history,
-            "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
-            "rng": _rng_states(),
-        })
+        if epoch + 1 == config.epochs or time.perf_counter() - saved >= checkpoint_seconds:
+            save_checkpoint(path, {
+                "format": CHECKPOINT_FORMAT, "arch": config.arch, "input_shape": input_shape,
+                "output_size": output_size, "encoding": config.encoding, "flow_scale": config.flow_scale,
+                "color_max_norm": config.color_max_norm,
+                "rotation": config.rotation, "config": dataclasses.asdict(config), "config_hash": digest,
+                "sources": [list(s) for s in sources], "epoch": epoch + 1, "history": history,
+                "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
+                "rng": _rng_states(),
+            })
+            saved = time.perf_counter()
         write_log(out_dir / LOG_NAME, history)
     if not (out_dir / LOG_NAME).exists() and history:
         write_log(out_dir / LOG_NAME, history)

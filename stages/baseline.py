@@ -8,6 +8,8 @@ the report shows "fail", as the paper's tables do.
 from __future__ import annotations
 
 import json
+import os
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
 import numpy as np
@@ -46,28 +48,32 @@ def run(params: Params) -> None:
     index = select(read_index(spec.variants / "index.json"), ["d1", "d2"], spec.test)
     sequences = {s.name: s for s in open_sequences(params) if s.name in spec.test}
     means = {step: mean_training_target(params, step) for step in (1, 2)}
-    status: dict = {}
     with atomic_path(DATA / "predictions" / spec.name / "references") as out, \
             progress_bar(len(sequences) * len(TEST_VARIANTS), "geometric VO") as advance:
-        for name, sequence in sequences.items():
+
+        def references(name: str, variant: str) -> dict:
+            """Write the three references of one test group; returns its geometric run's status."""
+            entry = index[f"{name}_{variant.removesuffix('blur')}"]
             with FrameStore(spec.frame_store(name)) as store:
                 native_scale = store.attrs["native_width"] / store.attrs["width"]
-                for variant in TEST_VARIANTS:
-                    entry = index[f"{name}_{variant.removesuffix('blur')}"]
-                    frames = store.frames[entry["frames"]]
-                    first = store.poses[entry["frames"][0]]
-                    group = f"{name}_{variant}"
-                    write_poses(out / "zero" / f"{group}.txt", zero_motion(len(frames), first))
-                    write_poses(out / "constant" / f"{group}.txt",
-                                constant_velocity(len(frames), means[entry["step"]], first))
-                    radius = blur["radius"] * (native_scale if blur["at"] == "resized" else 1)
-                    transform = partial(gaussian_blur, radius=round(radius)) if variant == "d2blur" else None
-                    result = run_variant(sequence, frames, transform, scale=options["scale"],
-                                         camera_height=float(options["camera_height"]))
-                    stats = {k: v for k, v in result.stats.items() if k not in WALL_TIME_STATS}
-                    status[group] = {"failed": result.failed, "reason": result.reason, "stats": stats}
-                    if not result.failed:
-                        write_poses(out / "geometric" / f"{group}.txt", result.poses)
-                    log.info("geometric VO %s: %s", group, f"fail ({result.reason})" if result.failed else "ok")
-                    advance()
+                frames = store.frames[entry["frames"]]
+                first = store.poses[entry["frames"][0]]
+            group = f"{name}_{variant}"
+            write_poses(out / "zero" / f"{group}.txt", zero_motion(len(frames), first))
+            write_poses(out / "constant" / f"{group}.txt", constant_velocity(len(frames), means[entry["step"]], first))
+            radius = blur["radius"] * (native_scale if blur["at"] == "resized" else 1)
+            transform = partial(gaussian_blur, radius=round(radius)) if variant == "d2blur" else None
+            result = run_variant(sequences[name], frames, transform, scale=options["scale"],
+                                 camera_height=float(options["camera_height"]))
+            if not result.failed:
+                write_poses(out / "geometric" / f"{group}.txt", result.poses)
+            log.info("geometric VO %s: %s", group, f"fail ({result.reason})" if result.failed else "ok")
+            advance()
+            stats = {k: v for k, v in result.stats.items() if k not in WALL_TIME_STATS}
+            return {"failed": result.failed, "reason": result.reason, "stats": stats}
+
+        # One run per core: OpenCV's tracking and RANSAC release the GIL (28 -> 20 s for 9 runs on 2 cores).
+        groups = [(name, variant) for name in sequences for variant in TEST_VARIANTS]
+        with ThreadPoolExecutor(min(len(groups), os.cpu_count() or 1) or 1) as pool:
+            status = dict(zip((f"{n}_{v}" for n, v in groups), pool.map(lambda group: references(*group), groups)))
         (out / "status.json").write_text(json.dumps(status, indent=1, default=lambda o: np.asarray(o).tolist()) + "\n")

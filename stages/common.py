@@ -57,19 +57,24 @@ def progress_bar(total: int, description: str) -> Iterator:
 
 @contextmanager
 def record_resources(command: str) -> Iterator[None]:
-    """Log a command's wall time and peak memory; append them as JSON to $LSVO_STAGE_LOG if set.
+    """Log a command's wall time, CPU time (its own and its child processes') and peak memory; append
+    them, with the start time (Unix seconds), as JSON to $LSVO_STAGE_LOG if set.
 
     `make run` sets it so that the benchmarks can report every stage of a real pipeline run.
     """
-    started = time.perf_counter()
+    began, started = time.time(), time.perf_counter()
     yield
     seconds = time.perf_counter() - started
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    cpu = sum(getattr(resource.getrusage(who), field) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+              for field in ("ru_utime", "ru_stime"))
     log.log(logging.INFO if os.environ.get("LSVO_STAGE_LOG") else logging.DEBUG,
-            "%s: %.1f s, peak memory %.0f MB", command, seconds, peak_mb)
+            "%s: %.1f s (CPU %.1f s), peak memory %.0f MB", command, seconds, cpu, peak_mb)
     if os.environ.get("LSVO_STAGE_LOG"):
+        row = {"command": command, "seconds": round(seconds, 2), "cpu_seconds": round(cpu, 2),
+               "peak_mb": round(peak_mb), "started": round(began, 2)}
         with open(os.environ["LSVO_STAGE_LOG"], "a") as out:
-            out.write(json.dumps({"command": command, "seconds": round(seconds, 2), "peak_mb": round(peak_mb)}) + "\n")
+            out.write(json.dumps(row) + "\n")
 
 
 def store_path(spec: DatasetSpec, method: str, variant: str) -> str:

@@ -173,3 +173,18 @@ def test_render_summary_table():
     assert lines[-1] == "total parameters: 27,427,762"
     assert any(line.split() == ["concat", "27408", "0"] for line in lines)
     assert any(line.split() == ["fc1", "1000", "27,409,000"] for line in lines)
+
+
+def test_dense_layers_compute_in_float32_under_cpu_autocast():
+    """Convolutions follow autocast (bfloat16), the dense layers and the pose head stay float32 and
+    give exactly what they give outside autocast."""
+    model = build_model("stvo", (94, 300), 2, 6)
+    flow, features = torch.randn(2, 2, 94, 300), torch.randn(2, 27408)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        pose, _ = model(flow)
+        conv = model.conv1(flow)
+        hidden = model.fc1(features)
+        head = model.pose(hidden.to(torch.bfloat16))
+    assert conv.dtype == torch.bfloat16
+    assert pose.dtype == hidden.dtype == head.dtype == torch.float32
+    assert torch.equal(hidden, model.fc1(features))

@@ -37,6 +37,7 @@ TINY = {
     "flownet.size": [64, 128],
     "train.stvo.epochs": 2,  # two, so that a run killed after its first epoch has one to resume
     "train.lsvo.epochs": 1,
+    "train.checkpoint_seconds": 0,  # a checkpoint every epoch: the kill drill resumes from epoch 1
 }
 
 

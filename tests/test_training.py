@@ -181,12 +181,31 @@ def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, mon
 
     monkeypatch.setattr(ChunkLoader, "batches", crash_in_epoch_2)
     with pytest.raises(KeyboardInterrupt):
-        train(sources, tmp_path / "b", config, num_threads=1)
+        train(sources, tmp_path / "b", config, num_threads=1, checkpoint_seconds=0)
     assert load_checkpoint(tmp_path / "b" / "model.pt")["epoch"] == 1
     assert not list((tmp_path / "b").glob("*partial*"))
     monkeypatch.setattr(ChunkLoader, "batches", real)
     resumed = train(sources, tmp_path / "b", config, num_threads=1)
     assert without_seconds(resumed) == without_seconds(straight)
+    a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_checkpoints_are_written_at_most_every_checkpoint_seconds_and_after_the_last_epoch(store, tmp_path,
+                                                                                           monkeypatch):
+    import pipeline.training
+
+    sources = [(store, "00_d1")]
+    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=3)
+    saves = []
+    real = pipeline.training.save_checkpoint
+    monkeypatch.setattr(pipeline.training, "save_checkpoint", lambda path, state: (saves.append(state["epoch"]),
+                                                                                   real(path, state)))
+    history = train(sources, tmp_path / "a", config, num_threads=1, checkpoint_seconds=3600)
+    assert saves == [3]
+    train(sources, tmp_path / "b", config, num_threads=1, checkpoint_seconds=0)
+    assert saves == [3, 1, 2, 3]
+    assert len(history) == 3 and len((tmp_path / "a" / "log.csv").read_text().splitlines()) == 4
     a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from pipeline.errors import InputError
@@ -39,17 +40,6 @@ def load_depth(root: Path, sequence: str, frames: list[int] | None = None) -> np
     return out.astype(np.float32)
 
 
-def _sample_bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """image (H, W) at float pixel coordinates (u, v) inside [0, W-1] x [0, H-1]."""
-    h, w = image.shape
-    u0 = np.clip(np.floor(u).astype(np.int64), 0, w - 2)
-    v0 = np.clip(np.floor(v).astype(np.int64), 0, h - 2)
-    fu, fv = u - u0, v - v0
-    top = image[v0, u0] * (1 - fu) + image[v0, u0 + 1] * fu
-    bottom = image[v0 + 1, u0] * (1 - fu) + image[v0 + 1, u0 + 1] * fu
-    return top * (1 - fv) + bottom * fv
-
-
 def gt_flow(depth_i: np.ndarray, pose_i: np.ndarray, pose_j: np.ndarray, K: np.ndarray,
             depth_j: np.ndarray | None = None,
             tolerance: float = OCCLUSION_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
@@ -62,27 +52,52 @@ def gt_flow(depth_i: np.ndarray, pose_i: np.ndarray, pose_j: np.ndarray, K: np.n
     there (1 / z_projected within `tolerance` (relative) of frame j's inverse depth, bilinearly
     interpolated: exact on planes, conservative at depth edges).
     """
-    depth_i = np.asarray(depth_i, dtype=np.float64)
+    depth_i = np.ascontiguousarray(depth_i, dtype=np.float64)
     h, w = depth_i.shape
-    K = np.asarray(K, dtype=np.float64)[:3, :3]
+    K = np.ascontiguousarray(np.asarray(K, dtype=np.float64)[:3, :3])
     motion = relative_pose(pose_j, pose_i)  # frame i's camera in frame j's
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    finite = np.isfinite(depth_i) & (depth_i > 0)
-    z = np.where(finite, depth_i, 1.0)
-    rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
-    points = rays * z.ravel()
-    moved = motion[:3, :3] @ points + motion[:3, 3:4]
-    zj = moved[2]
-    in_front = zj > 1e-6
-    proj = K @ (moved / np.where(in_front, zj, 1.0))
-    uj, vj = proj[0].reshape(h, w), proj[1].reshape(h, w)
-    valid = finite & in_front.reshape(h, w) & (uj >= 0) & (uj <= w - 1) & (vj >= 0) & (vj <= h - 1)
-    if depth_j is not None:
-        inverse_j = 1.0 / np.asarray(depth_j, dtype=np.float64)  # sky: 0
-        seen = _sample_bilinear(inverse_j, np.where(valid, uj, 0.0), np.where(valid, vj, 0.0))
-        valid &= 1.0 / zj.reshape(h, w) >= seen * (1.0 - tolerance)
-    flow = np.stack([np.where(valid, uj - u, 0.0), np.where(valid, vj - v, 0.0)]).astype(np.float32)
+    inverse_j = np.zeros((0, 0)) if depth_j is None else 1.0 / np.asarray(depth_j, dtype=np.float64)  # sky: 0
+    flow = np.empty((2, h, w), np.float32)
+    valid = np.empty((h, w), np.bool_)
+    _project(depth_i, inverse_j, np.linalg.inv(K), K, np.ascontiguousarray(motion[:3, :3], dtype=np.float64),
+             np.ascontiguousarray(motion[:3, 3], dtype=np.float64), tolerance, flow, valid)
     return flow, valid
+
+
+@numba.njit(cache=True, nogil=True)
+def _project(depth_i, inverse_j, K_inv, K, R, t, tolerance, flow, valid):  # pragma: no cover - compiled
+    """Per pixel of depth_i: back-project, move by (R, t), project with K; see gt_flow. An empty
+    inverse_j (0, 0) skips the occlusion test."""
+    h, w = depth_i.shape
+    occlusion = inverse_j.shape[0] > 0
+    for y in range(h):
+        for x in range(w):
+            flow[0, y, x], flow[1, y, x], valid[y, x] = 0.0, 0.0, False
+            z = depth_i[y, x]
+            if not (np.isfinite(z) and z > 0):
+                continue
+            ray = (K_inv[0, 0] * x + K_inv[0, 1] * y + K_inv[0, 2],
+                   K_inv[1, 0] * x + K_inv[1, 1] * y + K_inv[1, 2],
+                   K_inv[2, 0] * x + K_inv[2, 1] * y + K_inv[2, 2])
+            moved = (R[0, 0] * ray[0] * z + R[0, 1] * ray[1] * z + R[0, 2] * ray[2] * z + t[0],
+                     R[1, 0] * ray[0] * z + R[1, 1] * ray[1] * z + R[1, 2] * ray[2] * z + t[1],
+                     R[2, 0] * ray[0] * z + R[2, 1] * ray[1] * z + R[2, 2] * ray[2] * z + t[2])
+            zj = moved[2]
+            if zj <= 1e-6:
+                continue
+            xn, yn = moved[0] / zj, moved[1] / zj
+            uj = K[0, 0] * xn + K[0, 1] * yn + K[0, 2]
+            vj = K[1, 0] * xn + K[1, 1] * yn + K[1, 2]
+            if not (0.0 <= uj <= w - 1 and 0.0 <= vj <= h - 1):
+                continue
+            if occlusion:  # frame j's inverse depth, bilinear at (uj, vj)
+                u0, v0 = min(int(uj), w - 2), min(int(vj), h - 2)
+                fu, fv = uj - u0, vj - v0
+                top = inverse_j[v0, u0] * (1 - fu) + inverse_j[v0, u0 + 1] * fu
+                bottom = inverse_j[v0 + 1, u0] * (1 - fu) + inverse_j[v0 + 1, u0 + 1] * fu
+                if 1.0 / zj < (top * (1 - fv) + bottom * fv) * (1.0 - tolerance):
+                    continue
+            flow[0, y, x], flow[1, y, x], valid[y, x] = uj - x, vj - y, True
 
 
 def resize_flow(flow: np.ndarray, valid: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
