@@ -18,7 +18,7 @@ $(VENV)/.installed: pyproject.toml
 
 install: $(VENV)/.installed
 
-# Each stage appends its wall time and peak memory to benchmarks/results/pipeline_stages.jsonl.
+# Each stage appends its wall and CPU time and peak memory to benchmarks/results/pipeline_stages.jsonl.
 run: install
 	mkdir -p benchmarks/results
 	PATH="$(abspath $(VENV))/bin:$$PATH" LSVO_STAGE_LOG="$(abspath benchmarks/results/pipeline_stages.jsonl)" dvc repro

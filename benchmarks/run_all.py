@@ -57,9 +57,10 @@ def main() -> None:
     for name, row in summary["benchmarks"].items():
         print(f"{name:<12}{row['seconds']:>10.1f}{row['peak_mb']:>10}{row['exit_code']:>6}")
     if summary["pipeline_stages"]:
-        print(f"\n{'pipeline stage (last make run)':<48}{'seconds':>10}{'peak MB':>10}")
+        print(f"\n{'pipeline stage (last make run)':<48}{'seconds':>10}{'CPU s':>10}{'peak MB':>10}")
         for row in summary["pipeline_stages"]:
-            print(f"{row['command']:<48}{row['seconds']:>10.1f}{row['peak_mb']:>10}")
+            cpu = f"{row['cpu_seconds']:.1f}" if "cpu_seconds" in row else "-"  # rows before 2026-12-15 lack it
+            print(f"{row['command']:<48}{row['seconds']:>10.1f}{cpu:>10}{row['peak_mb']:>10}")
     (RESULTS / "all.json").write_text(json.dumps(summary, indent=1) + "\n")
     if any(row["exit_code"] for row in summary["benchmarks"].values()):
         sys.exit(1)

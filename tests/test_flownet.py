@@ -257,6 +257,32 @@ def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path, caplog):
     assert "other settings" in caplog.text and len(info["training"]["losses"]) == 1
 
 
+def test_pretraining_killed_after_a_mid_run_checkpoint_resumes_exactly(tmp_path, monkeypatch):
+    """A crash between checkpoints resumes from the last one (its step, weights and generator state)."""
+    import pipeline.flow.flownet.pretrain as module
+
+    settings = dict(variant="S", batch_size=2, lr=2e-4, size=(64, 64), n_pairs=3, seed=7, progress=False)
+    pretrain(tmp_path / "straight.pt", steps=5, **settings)
+    real, calls = module.multiscale_epe, []
+
+    def crash_in_step_4(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, "multiscale_epe", crash_in_step_4)
+    with pytest.raises(KeyboardInterrupt):
+        pretrain(tmp_path / "killed.pt", steps=5, checkpoint_every=2, **settings)
+    assert torch.load(resume_path(tmp_path / "killed.pt"), weights_only=True)["step"] == 2
+    monkeypatch.setattr(module, "multiscale_epe", real)
+    pretrain(tmp_path / "killed.pt", steps=5, checkpoint_every=2, **settings)
+    a, b = (torch.load(tmp_path / f"{n}.pt", weights_only=True) for n in ("straight", "killed"))
+    assert a["training"]["losses"] == b["training"]["losses"]
+    for key, value in a["state_dict"].items():
+        torch.testing.assert_close(b["state_dict"][key], value, rtol=0, atol=0)
+
+
 @pytest.mark.slow
 def test_benchmark_script_writes_table_and_json(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("bench_flownet", ROOT / "benchmarks" / "bench_flownet.py")
