@@ -97,7 +97,7 @@ train:
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
-    epochs: {quick: 3, paper: 100}   # quick: the CPU budget (~22 s an epoch on 2 cores with bf16)
+    epochs: {quick: 3, paper: 100}   # quick: the CPU budget (17 s an epoch of d1, 27 s of d1+d3, on 2 cores)
     batch_size: 32
     lr: 0.001
     lr_schedule: cosine   # constant | cosine (per batch, to 0 at the last epoch)
@@ -106,7 +106,7 @@ train:
     flow_loss: signed     # signed | clipped (the published code)
     pose_loss: paper      # paper | published
   stvo:
-    epochs: {quick: 6, paper: 100}
+    epochs: {quick: 3, paper: 100}   # as many as LS-VO's: both networks see the data equally often
     batch_size: 32
     lr: 0.001
     lr_schedule: cosine

@@ -83,7 +83,7 @@ class Predictor:
         device = next(self.model.parameters()).device
         amp = autocast_dtype(device) if state.get("config", {}).get("amp", True) else None
         out = [np.zeros((0, state["output_size"]))]
-        # The precision the network trained in: bfloat16 convolutions make LS-VO inference ~3x faster on a CPU.
+        # The precision the network trained in: bfloat16 convolutions make LS-VO inference 2x faster on a CPU.
         with torch.inference_mode(), torch.autocast(device.type, dtype=amp, enabled=amp is not None):
             for x, _ in ChunkLoader([source], chunks, batch_size, transform).epoch():
                 pose, _ = self.model(x.to(device).contiguous(memory_format=torch.channels_last))

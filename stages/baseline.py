@@ -72,7 +72,7 @@ def run(params: Params) -> None:
             stats = {k: v for k, v in result.stats.items() if k not in WALL_TIME_STATS}
             return {"failed": result.failed, "reason": result.reason, "stats": stats}
 
-        # One run per core: OpenCV's tracking and RANSAC release the GIL (28 -> 20 s for 9 runs on 2 cores).
+        # One run per core: OpenCV's tracking and RANSAC release the GIL (28 -> 21.5 s for 9 runs on 2 cores).
         groups = [(name, variant) for name in sequences for variant in TEST_VARIANTS]
         with ThreadPoolExecutor(min(len(groups), os.cpu_count() or 1) or 1) as pool:
             status = dict(zip((f"{n}_{v}" for n, v in groups), pool.map(lambda group: references(*group), groups)))

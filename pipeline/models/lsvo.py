@@ -46,25 +46,28 @@ def conv_relu(c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int 
 
 
 class Dense(nn.Linear):
-    """nn.Linear that computes in float32 under CPU autocast (elsewhere autocast applies as usual).
+    """nn.Linear that computes in float32 under autocast on the devices in `float32_devices` (CPU).
 
     Casting fc1's 27-36 M weights to bfloat16 at every step, and their gradient back, costs a CPU
     more than the bfloat16 product saves: a float32 fc1 makes a training step of 32 pairs 8-17 %
-    faster on 2 cores (ST-VO 257 -> 236 ms, LS-VO 642 -> 574 ms) and the pose regression exact.
+    faster on 2 cores (ST-VO 257 -> 236 ms, LS-VO 642 -> 574 ms). On CUDA autocast applies.
     """
 
+    float32_devices: tuple[str, ...] = ("cpu",)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.device.type != "cpu" or not torch.is_autocast_enabled("cpu"):
-            return super().forward(x)
-        with torch.autocast("cpu", enabled=False):
-            return super().forward(x.float())
+        device = x.device.type
+        if device in self.float32_devices and torch.is_autocast_enabled(device):
+            with torch.autocast(device, enabled=False):
+                return super().forward(x.float())
+        return super().forward(x)
 
 
 def dense_relu(n_in: int, n_out: int) -> nn.Sequential:
     return nn.Sequential(Dense(n_in, n_out), nn.ReLU(inplace=True))
 
 
-class PoseHead(nn.Linear):
+class PoseHead(Dense):
     """The last dense layer, regressing the pose target around the training set's statistics.
 
     pose = mean + scale * (W x + b): `mean` and `scale` (buffers, saved with the weights) are set
@@ -73,6 +76,8 @@ class PoseHead(nn.Linear):
     radians alike) is learned at a comparable rate. The loss is still on the pose itself. Always
     computed in float32, under autocast too: its output is the regression.
     """
+
+    float32_devices = ("cpu", "cuda")
 
     def __init__(self, n_in: int, n_out: int):
         super().__init__(n_in, n_out)
@@ -84,9 +89,6 @@ class PoseHead(nn.Linear):
         self.scale.copy_(scale)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.device.type in ("cpu", "cuda") and torch.is_autocast_enabled(x.device.type):
-            with torch.autocast(x.device.type, enabled=False):
-                return self.mean + self.scale * super().forward(x.float())
         return self.mean + self.scale * super().forward(x)
 
 
