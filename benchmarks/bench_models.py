@@ -5,7 +5,8 @@ smooth random flow. Measured, each the best of `--repeats` runs (the machine is 
 - loader: samples/s of `ChunkLoader` alone (shuffled 4-chunk windows, batch 32), raw and colour;
 - inference: ms/sample of the network alone, plain eager (contiguous, no_grad: the reference) and
   as `Predictor` runs it (channels-last, inference mode) at batch 32 and 128, and of
-  `Predictor.targets` reading the store (loader in the loop, checkpoint loaded beforehand);
+  `Predictor.targets` reading the store (loader in the loop, checkpoint loaded beforehand; the
+  `amp` run's checkpoint, so it predicts in the training precision, as the pipeline does);
 - training: samples/s of plain eager steps on an in-memory batch (the reference: default Adam,
   contiguous) and of warm `train()` epochs (loader in the loop, fused Adam, channels-last, batch
   32; the epoch time excludes the checkpoint write) in float32 and with `amp` (bf16 autocast where
@@ -132,9 +133,9 @@ def main() -> None:
         loader = {enc: loader_rate(store, enc, args.repeats) for enc in ("raw", "color")}
         torch.manual_seed(0)
         for arch in ("stvo", "lsvo"):
-            amp_rate = training_rate(store, arch, args.pairs, args.repeats, args.threads, folder, amp=True)
             train_rate = training_rate(store, arch, args.pairs, args.repeats, args.threads, folder, amp=False)
-            predictor = Predictor.load(folder / arch / "model.pt", "cpu")
+            amp_rate = training_rate(store, arch, args.pairs, args.repeats, args.threads, folder, amp=True)
+            predictor = Predictor.load(folder / arch / "model.pt", "cpu")  # the amp run's: predicts as trained
             predict_s = best(lambda: predictor.targets(store, "00_d1", 128), args.repeats)
             rows.append({
                 "arch": arch,
