@@ -9,8 +9,13 @@ import contextlib
 import hashlib
 import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 @contextlib.contextmanager
@@ -85,3 +90,11 @@ def save_torch(path: str | os.PathLike, obj: object) -> None:
 
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         torch.save(obj, handle)
+
+
+def map_per_core(function: Callable[[T], R], items: Sequence[T]) -> list[R]:
+    """[function(item) for item in items], in order, on a thread per core (at most one per item):
+    for work that releases the GIL (OpenCV, numba nogil kernels, PNG decoding). Errors re-raise here."""
+    items = list(items)
+    with ThreadPoolExecutor(max(1, min(len(items), os.cpu_count() or 1))) as pool:
+        return list(pool.map(function, items))

@@ -8,8 +8,6 @@ the report shows "fail", as the paper's tables do.
 from __future__ import annotations
 
 import json
-import os
-from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 
 import numpy as np
@@ -20,7 +18,7 @@ from pipeline.evaluation.baselines import run_variant
 from pipeline.evaluation.trivial import constant_velocity, zero_motion
 from pipeline.frames import FrameStore
 from pipeline.geometry import pair_targets
-from pipeline.io import atomic_path
+from pipeline.io import atomic_path, map_per_core
 from pipeline.variants import gaussian_blur, read_index, select, subsample
 from stages.common import log, progress_bar
 from stages.prepare import open_sequences
@@ -74,6 +72,5 @@ def run(params: Params) -> None:
 
         # One run per core: OpenCV's tracking and RANSAC release the GIL (28 -> 21.5 s for 9 runs on 2 cores).
         groups = [(name, variant) for name in sequences for variant in TEST_VARIANTS]
-        with ThreadPoolExecutor(min(len(groups), os.cpu_count() or 1) or 1) as pool:
-            status = dict(zip((f"{n}_{v}" for n, v in groups), pool.map(lambda group: references(*group), groups)))
+        status = dict(zip((f"{n}_{v}" for n, v in groups), map_per_core(lambda group: references(*group), groups)))
         (out / "status.json").write_text(json.dumps(status, indent=1, default=lambda o: np.asarray(o).tolist()) + "\n")

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
-
 from pipeline.config import Params
 from pipeline.datasets import open_raw_sequence
 from pipeline.frames import write_frame_store
+from pipeline.io import map_per_core
 from stages.common import log, progress_bar
 
 
@@ -24,8 +22,7 @@ def run(params: Params) -> None:
     total = sum(len(s) for s in sequences)
     log.info("prepare %s: %d sequences, %d frames -> %dx%d %s", spec.name, len(sequences), total,
              spec.width, spec.height, "colour" if spec.color else "grey")
-    with progress_bar(total, f"prepare {spec.name}") as advance, \
-            ThreadPoolExecutor(min(len(sequences), os.cpu_count() or 1) or 1) as pool:
+    with progress_bar(total, f"prepare {spec.name}") as advance:
         # A sequence per core: PNG decoding and resizing release the GIL.
-        list(pool.map(lambda sequence: write_frame_store(spec.frame_store(sequence.name), sequence, spec.width,
-                                                         spec.height, spec.color, progress=advance), sequences))
+        map_per_core(lambda sequence: write_frame_store(spec.frame_store(sequence.name), sequence, spec.width,
+                                                        spec.height, spec.color, progress=advance), sequences)

@@ -27,6 +27,6 @@ def run(params: Params, run_name: str) -> None:
     sources = [(store_path(spec, flow, variant), f"{sequence}_{variant}")
                for variant in TRAININGS[training] for sequence in spec.train]
     history = train(sources, DATA / "models" / spec.name / run_name, config(params, arch), progress=not quiet(),
-                    checkpoint_seconds=float(params.section("train").get("checkpoint_seconds", 60.0)))
+                    checkpoint_seconds=float(params.section("train")["checkpoint_seconds"]))
     if history:
         log.info("train %s: %d epochs, last %s", run_name, len(history), history[-1])

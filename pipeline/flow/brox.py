@@ -28,15 +28,15 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import os
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 import torch
 import torch.nn.functional as F
+
+from pipeline.io import map_per_core
 
 BACKENDS = ("auto", "torch", "numba")
 
@@ -588,11 +588,7 @@ def _flow_numba(first: torch.Tensor, second: torch.Tensor, p: BroxParams) -> tor
     def one(b: int) -> None:
         flow[b] = _flow_one(i0[b], i1[b], sizes, p, kernel, smoothing, area)
 
-    if len(i0) == 1:
-        one(0)
-    else:
-        with ThreadPoolExecutor(min(len(i0), os.cpu_count() or 1)) as pool:
-            list(pool.map(one, range(len(i0))))
+    map_per_core(one, range(len(i0)))
     return torch.from_numpy(flow)
 
 
