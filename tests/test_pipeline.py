@@ -200,8 +200,10 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     ours, theirs = outputs(other), outputs(project)
     # FlowNet inference has been seen to round a few flow values differently between two runs from
     # scratch (1 of 2 full test runs, 2026-12-15; not reproduced in isolation): its stores must agree
-    # to 0.02 px, everything computed from them closely; all else to the byte.
-    from_flownet = {path for path in ours if "/flownet" in path or path.startswith("data/evaluation/")}
+    # to 0.02 px, everything computed from them (evaluation, report: its metrics.json) to 1 %; all else
+    # to the byte.
+    from_flownet = {path for path in ours
+                    if "/flownet" in path or path.startswith(("data/evaluation/", "data/report/"))}
     assert {k: v for k, v in ours.items() if k not in from_flownet} == \
         {k: v for k, v in theirs.items() if k not in from_flownet}
     assert set(ours) == set(theirs)
