@@ -14,7 +14,7 @@ from typing import Optional
 
 import typer
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, disk_full
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, help=__doc__)
 download_app = typer.Typer(no_args_is_help=True, help="Get real datasets: download the official archives or import a local copy.")
@@ -32,7 +32,7 @@ PARAMS = typer.Option(Path("params.yaml"), "--params", help="The params file of 
 
 
 def command(group: typer.Typer, name: str | None = None):
-    """Register a command that turns InputError into a one-line error and exit code 1."""
+    """Register a command that turns InputError and a full disk into a one-line error and exit code 1."""
 
     def decorate(fn):
         @functools.wraps(fn)
@@ -49,6 +49,13 @@ def command(group: typer.Typer, name: str | None = None):
             except KeyboardInterrupt:
                 typer.echo("interrupted: rerun the same command to resume", err=True)
                 raise typer.Exit(130) from None
+            except Exception as exc:
+                if (full := disk_full(exc)) is None:
+                    raise
+                where = f"{full.filename}: " if full.filename else ""
+                typer.echo(f"error: {where}no space left on device: free some and rerun the same command "
+                           "(outputs are renamed into place only when complete)", err=True)
+                raise typer.Exit(1) from None
 
         return group.command(name)(wrapper)
 

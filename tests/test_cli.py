@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import errno
 import subprocess
 import sys
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -63,3 +66,24 @@ def test_flow_pair_on_real_kitti_frames(reference, tmp_path):
     assert flow.shape == (2, 94, 300) and png.stat().st_size > 1000
     # Forward motion: flow points away from the centre, rightwards on the right half, leftwards on the left.
     assert np.median(flow[0, 30:80, 200:290]) > 0.3 > -0.3 > np.median(flow[0, 30:80, 10:100])
+
+
+def test_full_disk_is_one_line_error(tmp_path, monkeypatch):
+    """A write that runs out of space, reported as torch.save does (a RuntimeError raised while
+    handling the OSError), ends in one line and exit code 1, not a traceback."""
+    import pipeline.flow.encode
+
+    def full(path, flow):
+        try:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        except OSError:
+            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 6499264 vs 6499156")
+
+    monkeypatch.setattr(pipeline.flow.encode, "write_flow", full)
+    frame = tmp_path / "a.png"
+    cv2.imwrite(str(frame), np.zeros((32, 48), np.uint8))
+    result = runner.invoke(app, ["flow", "pair", str(frame), str(frame), "--out", str(tmp_path / "f.flo")])
+    assert result.exit_code == 1
+    assert result.output.strip().splitlines() == [
+        "error: no space left on device: free some and rerun the same command (outputs are renamed into place "
+        "only when complete)"]

@@ -233,7 +233,8 @@ def test_cosine_pretraining_decays_and_resumes_only_into_the_same_length(tmp_pat
 
 @pytest.mark.slow
 def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path, caplog):
-    settings = dict(variant="S", batch_size=2, lr=2e-4, size=(64, 64), n_pairs=3, seed=7, progress=False)
+    settings = dict(variant="S", batch_size=2, lr=1e-3, size=(64, 64), n_pairs=3, seed=7, progress=False,
+                    width=0.25)
     pairs = chairs_test_pairs(3, 64, 64, seed=7)  # n_pairs=3 renders this same tiny set first
     info = pretrain(tmp_path / "a.pt", steps=30, checkpoint_every=30, **settings)
     model, loaded = load_checkpoint(tmp_path / "a.pt")
@@ -241,7 +242,7 @@ def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path, caplog):
     assert loaded["training"]["steps"] == 30 and info == loaded
     # The prediction heads start at zero, so the untrained network's EPE is the zero-flow EPE.
     before = float(np.mean([np.linalg.norm(p[2], axis=0).mean() for p in pairs]))
-    assert mean_epe(model, loaded, pairs) < 0.95 * before  # measured 0.91 (30 steps, CPU)
+    assert mean_epe(model, loaded, pairs) < 0.95 * before  # measured 0.92 (30 steps, CPU)
 
     # Two steps then a resume to four give the same weights as four steps in one go.
     pretrain(tmp_path / "b.pt", steps=4, **settings)
@@ -253,7 +254,7 @@ def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path, caplog):
     for key, value in b["state_dict"].items():
         torch.testing.assert_close(c["state_dict"][key], value, rtol=0, atol=0)
     with caplog.at_level("WARNING"):  # another lr: the 4-step resume state is not used
-        info = pretrain(tmp_path / "c.pt", steps=1, **{**settings, "lr": 1e-3})
+        info = pretrain(tmp_path / "c.pt", steps=1, **{**settings, "lr": 2e-3})
     assert "other settings" in caplog.text and len(info["training"]["losses"]) == 1
 
 
@@ -261,7 +262,8 @@ def test_pretraining_killed_after_a_mid_run_checkpoint_resumes_exactly(tmp_path,
     """A crash between checkpoints resumes from the last one (its step, weights and generator state)."""
     import pipeline.flow.flownet.pretrain as module
 
-    settings = dict(variant="S", batch_size=2, lr=2e-4, size=(64, 64), n_pairs=3, seed=7, progress=False)
+    settings = dict(variant="S", batch_size=2, lr=2e-4, size=(64, 64), n_pairs=3, seed=7, progress=False,
+                    width=0.25)
     pretrain(tmp_path / "straight.pt", steps=5, **settings)
     real, calls = module.multiscale_epe, []
 

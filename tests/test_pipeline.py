@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ TINY = {
     "synth.frames": 60,
     "synth.width": 310,
     "synth.height": 94,
+    "datasets.synthetic.size": [150, 47],  # half the network input: checkpoints of 110 MB, not 430
     "flownet.steps": 3,
     "flownet.driving_pairs": 24,
     "flownet.size": [64, 128],
@@ -106,12 +108,17 @@ def outputs(project: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def project(tmp_path_factory) -> Path:
+def project(tmp_path_factory, request) -> Iterator[Path]:
+    """The tiny pipeline, run once for the module; removed after it unless one of its tests failed (the
+    copy holds about 3 GB of checkpoints, more than a disk shared with CI may spare)."""
     project = make_project(tmp_path_factory.mktemp("pipeline"))
+    failed = request.session.testsfailed
     ran = repro(project)
     assert {"data", "prepare", "variants", "blur", "flownet_pretrain", "baseline", "evaluate", "report"} <= set(ran)
     assert len(ran) == 32
-    return project
+    yield project
+    if request.session.testsfailed == failed:
+        shutil.rmtree(project, ignore_errors=True)
 
 
 def test_pipeline_outputs(project):
