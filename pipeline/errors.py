@@ -1,7 +1,8 @@
 """The one exception type for bad user input.
 
 Library code raises `InputError` with a one-line message that names the file and the problem;
-the CLI prints it as ``error: ...`` and exits non-zero, without a traceback.
+the CLI prints it as ``error: ...`` and exits non-zero, without a traceback; it does the same for a
+full disk, which `disk_full` recognises behind whatever error a library wraps it in.
 """
 
 from __future__ import annotations
