@@ -94,7 +94,10 @@ def save_torch(path: str | os.PathLike, obj: object) -> None:
 
 def map_per_core(function: Callable[[T], R], items: Sequence[T]) -> list[R]:
     """[function(item) for item in items], in order, on a thread per core (at most one per item):
-    for work that releases the GIL (OpenCV, numba nogil kernels, PNG decoding). Errors re-raise here."""
+    for work that releases the GIL (OpenCV, numba nogil kernels, PNG decoding). Errors re-raise here.
+    A single item runs in the calling thread (a one-pair Brox call, one sequence)."""
     items = list(items)
-    with ThreadPoolExecutor(max(1, min(len(items), os.cpu_count() or 1))) as pool:
+    if len(items) <= 1:
+        return [function(item) for item in items]
+    with ThreadPoolExecutor(min(len(items), os.cpu_count() or 1)) as pool:
         return list(pool.map(function, items))
