@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from pipeline.cli import app
+from lsvo_cli import app
 
 runner = CliRunner()
 STAGE_COMMANDS = [["data"], ["prepare"], ["variants"], ["blur"], ["flow", "compute"], ["flownet", "pretrain"],
@@ -27,7 +27,7 @@ def test_every_stage_has_help(command):
 
 
 def test_help_is_fast_and_lazy():
-    code = "import sys, pipeline.cli; print(sorted(m for m in ('torch', 'zarr', 'dask', 'cv2') if m in sys.modules))"
+    code = "import sys, lsvo_cli; print(sorted(m for m in ('torch', 'zarr', 'dask', 'cv2') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 
