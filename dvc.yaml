@@ -1,9 +1,23 @@
-# The paper's pipeline for the active `dataset` (params.yaml). Every stage is a thin `lsvo` command;
-# deps/outs/params are exact so that caching is right. Long stages persist their outputs and resume.
+# The paper's pipeline for the active `dataset` (params.yaml). Every stage is a thin `lsvo` command.
+# A stage's deps are its data, its stage module and the library code it runs; its params are every
+# section it reads, and `profile` wherever one of those sections holds a {quick: .., paper: ..} value
+# (tests/test_dvc_graph.py checks both). The matrices read train.flows / train.archs / train.seeds
+# and flow.methods; the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py).
 stages:
   data:
     cmd: lsvo data
+    deps:
+      - stages/raw.py
+      - stages/common.py
+      - pipeline/datasets
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/geometry.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - profile
+      - dataset
       - datasets.${dataset}
       - synth
     outs:
@@ -14,7 +28,17 @@ stages:
     cmd: lsvo prepare
     deps:
       - data/raw/${dataset}
+      - stages/prepare.py
+      - stages/common.py
+      - pipeline/datasets
+      - pipeline/frames.py
+      - pipeline/imaging.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - dataset
       - datasets.${dataset}
     outs:
       - data/frames/${dataset}
@@ -23,7 +47,15 @@ stages:
     cmd: lsvo variants
     deps:
       - data/frames/${dataset}
+      - stages/variants.py
+      - stages/common.py
+      - pipeline/variants.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - dataset
       - datasets.${dataset}
       - variants
     outs:
@@ -34,7 +66,18 @@ stages:
     deps:
       - data/raw/${dataset}
       - data/frames/${dataset}
+      - stages/blur.py
+      - stages/common.py
+      - pipeline/datasets
+      - pipeline/variants.py
+      - pipeline/frames.py
+      - pipeline/imaging.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - dataset
       - datasets.${dataset}
       - blur
     outs:
@@ -44,9 +87,22 @@ stages:
     cmd: lsvo flownet pretrain
     deps:
       - data/raw/synthetic
+      - stages/flownet.py
+      - stages/common.py
+      - pipeline/flow
+      - pipeline/datasets/synthetic
+      - pipeline/schedule.py
+      - pipeline/imaging.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - profile
       - datasets.synthetic.train
       - flownet
+      - flow.flownet.checkpoint
     outs:
       - data/models/flownet/flownet.pt:
           persist: true
@@ -59,7 +115,20 @@ stages:
     cmd: lsvo flow compute --method ${item.method} --variant ${item.variant}
     deps:
       - data/variants/${dataset}/index.json
+      - stages/flow.py
+      - stages/common.py
+      - pipeline/flow
+      - pipeline/flowstore
+      - pipeline/frames.py
+      - pipeline/variants.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - dataset
+      - datasets.${dataset}
       - flow.chunk
       - flow.dtype
       - flow.${item.method}
@@ -73,7 +142,20 @@ stages:
     cmd: lsvo flow compute --method ${item.method} --variant d2blur
     deps:
       - data/variants/${dataset}/blur
+      - stages/flow.py
+      - stages/common.py
+      - pipeline/flow
+      - pipeline/flowstore
+      - pipeline/frames.py
+      - pipeline/variants.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - dataset
+      - datasets.${dataset}
       - flow.chunk
       - flow.dtype
       - flow.${item.method}
@@ -88,7 +170,21 @@ stages:
     deps:
       - data/variants/${dataset}/index.json
       - data/models/flownet/flownet.pt
+      - stages/flow.py
+      - stages/common.py
+      - pipeline/flow
+      - pipeline/flowstore
+      - pipeline/frames.py
+      - pipeline/variants.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - profile
+      - dataset
+      - datasets.${dataset}
       - flow.chunk
       - flow.dtype
       - flow.flownet
@@ -101,7 +197,21 @@ stages:
     deps:
       - data/variants/${dataset}/blur
       - data/models/flownet/flownet.pt
+      - stages/flow.py
+      - stages/common.py
+      - pipeline/flow
+      - pipeline/flowstore
+      - pipeline/frames.py
+      - pipeline/variants.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - profile
+      - dataset
+      - datasets.${dataset}
       - flow.chunk
       - flow.dtype
       - flow.flownet
@@ -111,83 +221,149 @@ stages:
 
   train_d1:
     matrix:
-      flow: [bf, flownet]
-      arch: [stvo, lsvo]
-    cmd: lsvo train --run ${item.flow}-${item.arch}-d1
+      flow: ${train.flows}
+      arch: ${train.archs}
+      seed: ${train.seeds}
+    cmd: lsvo train --run ${item.flow}-${item.arch}-d1-s${item.seed}
     deps:
       - data/flow/${train_dataset}/${item.flow}/d1.zarr
+      - stages/train.py
+      - stages/common.py
+      - pipeline/vo
+      - pipeline/models
+      - pipeline/flowcolor.py
+      - pipeline/schedule.py
+      - pipeline/flowstore
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - profile
+      - train_dataset
       - datasets.${train_dataset}.train
       - train.encoding
       - train.flow_scale
+      - train.color_max_norm
       - train.rotation
-      - train.seed
       - train.val_fraction
+      - train.buffer_chunks
+      - train.amp
       - train.mirror
       - train.${item.arch}
     outs:
-      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1/model.pt:
+      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt:
           persist: true
           cache: false
     plots:
-      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1/log.csv:
+      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/log.csv:
           persist: true
           cache: false
           x: epoch
 
   train_d1d3:
     matrix:
-      flow: [bf, flownet]
-      arch: [stvo, lsvo]
-    cmd: lsvo train --run ${item.flow}-${item.arch}-d1d3
+      flow: ${train.flows}
+      arch: ${train.archs}
+      seed: ${train.seeds}
+    cmd: lsvo train --run ${item.flow}-${item.arch}-d1d3-s${item.seed}
     deps:
       - data/flow/${train_dataset}/${item.flow}/d1.zarr
       - data/flow/${train_dataset}/${item.flow}/d3.zarr
+      - stages/train.py
+      - stages/common.py
+      - pipeline/vo
+      - pipeline/models
+      - pipeline/flowcolor.py
+      - pipeline/schedule.py
+      - pipeline/flowstore
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - profile
+      - train_dataset
       - datasets.${train_dataset}.train
       - train.encoding
       - train.flow_scale
+      - train.color_max_norm
       - train.rotation
-      - train.seed
       - train.val_fraction
+      - train.buffer_chunks
+      - train.amp
       - train.mirror
       - train.${item.arch}
     outs:
-      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3/model.pt:
+      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt:
           persist: true
           cache: false
     plots:
-      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3/log.csv:
+      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/log.csv:
           persist: true
           cache: false
           x: epoch
 
   predict_d1:
     matrix:
-      flow: [bf, flownet]
-      arch: [stvo, lsvo]
-    cmd: lsvo predict --run ${item.flow}-${item.arch}-d1
+      flow: ${train.flows}
+      arch: ${train.archs}
+      seed: ${train.seeds}
+    cmd: lsvo predict --run ${item.flow}-${item.arch}-d1-s${item.seed}
     deps:
-      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1/model.pt
+      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt
       - data/flow/${dataset}/${item.flow}/d1.zarr
+      - stages/predict.py
+      - stages/common.py
+      - pipeline/vo
+      - pipeline/models
+      - pipeline/flowcolor.py
+      - pipeline/flowstore
+      - pipeline/frames.py
+      - pipeline/datasets/kitti.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - dataset
+      - train_dataset
       - datasets.${dataset}.test
     outs:
-      - data/predictions/${dataset}/${item.flow}-${item.arch}-d1
+      - data/predictions/${dataset}/${item.flow}-${item.arch}-d1-s${item.seed}
 
   predict_d1d3:
     matrix:
-      flow: [bf, flownet]
-      arch: [stvo, lsvo]
-    cmd: lsvo predict --run ${item.flow}-${item.arch}-d1d3
+      flow: ${train.flows}
+      arch: ${train.archs}
+      seed: ${train.seeds}
+    cmd: lsvo predict --run ${item.flow}-${item.arch}-d1d3-s${item.seed}
     deps:
-      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3/model.pt
+      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt
       - data/flow/${dataset}/${item.flow}/d2.zarr
       - data/flow/${dataset}/${item.flow}/d2blur.zarr
+      - stages/predict.py
+      - stages/common.py
+      - pipeline/vo
+      - pipeline/models
+      - pipeline/flowcolor.py
+      - pipeline/flowstore
+      - pipeline/frames.py
+      - pipeline/datasets/kitti.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - dataset
+      - train_dataset
       - datasets.${dataset}.test
     outs:
-      - data/predictions/${dataset}/${item.flow}-${item.arch}-d1d3
+      - data/predictions/${dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}
 
   baseline:
     cmd: lsvo baseline
@@ -196,32 +372,54 @@ stages:
       - data/frames/${dataset}
       - data/frames/${train_dataset}
       - data/variants/${dataset}/index.json
+      - stages/baseline.py
+      - stages/common.py
+      - pipeline/references
+      - pipeline/datasets
+      - pipeline/frames.py
+      - pipeline/variants.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
-      - datasets.${dataset}.test
+      - dataset
+      - train_dataset
+      - datasets.${dataset}
       - datasets.${train_dataset}.train
       - blur
       - baseline
     outs:
       - data/predictions/${dataset}/references
 
+  # The evaluation and the report read the runs of train.flows x train.archs x train.seeds: they depend
+  # on the predictions folder as a whole (DVC links it to every predict stage inside it).
   evaluate:
     cmd: lsvo evaluate run
     deps:
       - data/frames/${dataset}
       - data/variants/${dataset}/index.json
-      - data/predictions/${dataset}/references
-      - data/predictions/${dataset}/bf-stvo-d1
-      - data/predictions/${dataset}/bf-lsvo-d1
-      - data/predictions/${dataset}/flownet-stvo-d1
-      - data/predictions/${dataset}/flownet-lsvo-d1
-      - data/predictions/${dataset}/bf-stvo-d1d3
-      - data/predictions/${dataset}/bf-lsvo-d1d3
-      - data/predictions/${dataset}/flownet-stvo-d1d3
-      - data/predictions/${dataset}/flownet-lsvo-d1d3
+      - data/predictions/${dataset}
+      - stages/evaluate.py
+      - stages/common.py
+      - pipeline/evaluation/kitti_metric.py
+      - pipeline/evaluation/ground_truth.py
+      - pipeline/frames.py
+      - pipeline/variants.py
+      - pipeline/datasets/kitti.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
-      - evaluate
+      - dataset
       - datasets.${dataset}.test
-      - train.runs
+      - evaluate
+      - train.flows
+      - train.archs
+      - train.seeds
     outs:
       - data/evaluation/${dataset}
 
@@ -231,18 +429,25 @@ stages:
       - data/frames/${dataset}
       - data/variants/${dataset}/index.json
       - data/evaluation/${dataset}
-      - data/predictions/${dataset}/references
-      - data/predictions/${dataset}/bf-stvo-d1
-      - data/predictions/${dataset}/bf-lsvo-d1
-      - data/predictions/${dataset}/flownet-stvo-d1
-      - data/predictions/${dataset}/flownet-lsvo-d1
-      - data/predictions/${dataset}/bf-stvo-d1d3
-      - data/predictions/${dataset}/bf-lsvo-d1d3
-      - data/predictions/${dataset}/flownet-stvo-d1d3
-      - data/predictions/${dataset}/flownet-lsvo-d1d3
+      - data/predictions/${dataset}
+      - stages/report.py
+      - stages/common.py
+      - pipeline/evaluation
+      - pipeline/frames.py
+      - pipeline/variants.py
+      - pipeline/datasets/kitti.py
+      - pipeline/geometry.py
+      - pipeline/config.py
+      - pipeline/experiments.py
+      - pipeline/io.py
+      - pipeline/errors.py
     params:
+      - profile
+      - dataset
       - datasets.${dataset}.test
-      - train.runs
+      - train.flows
+      - train.archs
+      - train.seeds
     outs:
       - data/report/${dataset}/report.html
       - data/report/${dataset}/report.md

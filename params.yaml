@@ -16,6 +16,7 @@ datasets:
     size: [300, 94]       # network input width, height
     color: true
     camera: image_2
+    layout: kitti
   kitti:
     source: download      # or a folder holding a local KITTI odometry copy
     sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08", "09", "10"]
@@ -24,6 +25,7 @@ datasets:
     size: [300, 94]
     color: true
     camera: image_2
+    layout: kitti
   kitti-mini:             # 300 real KITTI frames shipped in ../shared/reference
     source: ../shared/reference/kitti_mini
     sequences: ["00"]
@@ -32,6 +34,7 @@ datasets:
     size: [300, 94]
     color: true           # grey camera: replicated to 3 channels so synthetic-trained models apply
     camera: image_0
+    layout: kitti
   malaga:
     source: download      # or a folder holding the Malaga 2013 urban extracts
     poses: data/raw/malaga-poses   # KITTI-format trajectories NN.txt per extract (user supplied)
@@ -67,7 +70,7 @@ flow:
     preset: pipeline      # pipeline (ours, measured: brox.PIPELINE_PRESET) | opencv (OpenCV's CUDA values)
     batch_size: 32
   dis:
-    preset: medium
+    preset: medium        # ultrafast | fast | medium (OpenCV's DIS presets)
   flownet:
     checkpoint: data/models/flownet/flownet.pt
     batch_size: 16
@@ -87,13 +90,16 @@ flownet:                  # pretraining of the embedded FlowNet weights
   seed: 0
 
 train:
-  runs:                   # which flow stores train each architecture
-    flows: [bf, flownet]
+  flows: [bf, flownet]    # flow stores the networks train on: one report column per flow x arch
+  archs: [stvo, lsvo]
+  seeds: [0]              # one training run per seed (a DVC matrix axis); the report gives mean +- std
   encoding: raw           # raw (u, v) | color (the colour wheel, 3 channels)
   flow_scale: 0.1         # input = flow * scale (the published code used 1/255)
+  color_max_norm: 32.0    # colour encoding: flow magnitude (px) at full saturation
   rotation: euler         # euler | quaternion
-  seed: 0
   val_fraction: 0.1
+  buffer_chunks: 4        # stored chunks shuffled together (the loader's window)
+  amp: true               # mixed precision where the device computes half precision natively
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
@@ -113,9 +119,36 @@ train:
     beta: 1000
     pose_loss: paper
 
-baseline:
-  camera_height: 1.65
+baseline:                 # the geometric monocular VO reference (pipeline.evaluation.baselines)
+  camera_height: 1.65     # metres above the road: the ground-plane scale's prior
   scale: ground           # ground | gt (diagnosis)
+  vo:
+    max_features: 1000    # GFTT corners
+    min_distance: 10
+    quality: 0.005
+    redetect_below: 600   # re-detect when fewer tracks survive
+    klt_window: 15
+    klt_levels: 4
+    klt_iterations: 20
+    fb_threshold: 1.0     # forward-backward KLT check, px
+    ransac_threshold: 1.0 # essential-matrix RANSAC, px
+    ransac_prob: 0.999
+    min_tracks: 50
+    min_inliers: 30
+    max_rotation_deg: 30.0
+    static_flow_px: 0.5   # median flow below this: the camera stands still
+    max_failed_run: 5     # more consecutive failed pairs: the run fails ("fail" in the tables)
+    max_failed_fraction: 0.05
+    scale_window: 3       # median of the last road-plane scales
+    seed: 0
+    ground:
+      min_row: 0.15
+      min_parallax_deg: 0.3
+      max_tilt_deg: 15.0
+      tolerance: 0.1
+      iterations: 200
+      min_points: 15
+      min_inlier_fraction: 0.3
 
 evaluate:
   mode: float64           # float64 | devkit

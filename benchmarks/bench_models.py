@@ -21,6 +21,7 @@ Prints a table and writes benchmarks/results/models.json.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -32,15 +33,18 @@ import numpy as np
 import torch
 import zarr
 
+from pipeline.config import Params
+from pipeline.experiments import Run
 from pipeline.flowstore import open_flow_group
 from pipeline.flowstore.layout import CODEC
 from pipeline.io import atomic_path
 from pipeline.models import build_model
 from pipeline.models.losses import total_loss
-from pipeline.predict import Predictor
-from pipeline.training import (
-    ChunkLoader, TrainConfig, autocast_dtype, batch_transform, physical_cores, split_chunks, train,
-)
+from pipeline.vo.device import autocast_dtype, physical_cores
+from pipeline.vo.loader import ChunkLoader, batch_transform, split_chunks
+from pipeline.vo.predict import Predictor
+from pipeline.vo.train import train
+from stages.train import config as train_config
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "models.json"
@@ -76,7 +80,7 @@ def best(fn, repeats: int) -> float:
 def loader_rate(store: str, encoding: str, repeats: int) -> float:
     group = open_flow_group(store, "00_d1")
     chunks, _ = split_chunks([group], ["00_d1"])
-    loader = ChunkLoader([group], chunks, 32, batch_transform(encoding, 1 / 255, "euler"), shuffle=True)
+    loader = ChunkLoader([group], chunks, 32, batch_transform(encoding, 1 / 255, "euler", 32.0), shuffle=True)
     return loader.samples / best(lambda: sum(1 for _ in loader.epoch(0)), repeats)
 
 
@@ -99,7 +103,7 @@ def plain_training_rate(arch: str, repeats: int) -> float:
 
     def step() -> None:
         pose, recon = model(x)
-        loss = total_loss(pose, y, recon, x)["loss"]
+        loss = total_loss(pose, y, recon, x, pose_kind="paper", beta=20.0, flow_kind="signed", flow_weight=1.0)["loss"]
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -112,7 +116,8 @@ def training_rate(store: str, arch: str, pairs: int, repeats: int, threads: int,
                   amp: bool) -> float:
     """samples/s of warm `train()` epochs (the best after the first; loader in the loop, without the
     checkpoint write), in float32 or with mixed precision (`amp`: bf16 autocast on a CPU with AMX)."""
-    config = TrainConfig(arch=arch, epochs=repeats + 1, batch_size=32, amp=amp)
+    config = dataclasses.replace(train_config(Params.load(ROOT / "params.yaml"), Run("bf", arch, "d1", 0)),
+                                 epochs=repeats + 1, batch_size=32, amp=amp, val_fraction=0.0)
     history = train([(store, "00_d1")], folder / arch, config, num_threads=threads, progress=False, resume=False)
     return pairs / min(row["seconds"] for row in history[1:])
 

@@ -78,7 +78,7 @@ def flownet_pretrain(params: Path = PARAMS) -> None:
 
 
 @command(app, "train")
-def train_stage(run: str = typer.Option(..., help="FLOW-ARCH-TRAIN, e.g. bf-lsvo-d1d3"), params: Path = PARAMS) -> None:
+def train_stage(run: str = typer.Option(..., help="FLOW-ARCH-TRAINING-sSEED, e.g. bf-lsvo-d1d3-s0"), params: Path = PARAMS) -> None:
     """Stage: train one network on one flow store -> data/models/<dataset>/<run>/ (model.pt, log.csv).
 
     Input: the training groups of the flow store (d1, or d1 + d3). Resumes from its last checkpoint.
@@ -89,7 +89,7 @@ def train_stage(run: str = typer.Option(..., help="FLOW-ARCH-TRAIN, e.g. bf-lsvo
 
 
 @command(app, "predict")
-def predict_stage(run: str = typer.Option(..., help="FLOW-ARCH-TRAIN, e.g. bf-lsvo-d1d3"), params: Path = PARAMS) -> None:
+def predict_stage(run: str = typer.Option(..., help="FLOW-ARCH-TRAINING-sSEED, e.g. bf-lsvo-d1d3-s0"), params: Path = PARAMS) -> None:
     """Stage: trajectories of the test sequences -> data/predictions/<dataset>/<run>/NN_<variant>.txt."""
     from stages import predict
 

@@ -1,19 +1,31 @@
-"""Typed view of `params.yaml`: the profile resolution and the dataset spec, in one place.
+"""Typed view of `params.yaml`: parsed once into frozen sections and validated before any work.
 
-Only stages and the CLI call this; library functions take plain values.
-A value written as ``{quick: A, paper: B}`` resolves to the active profile's entry.
+A value written as ``{quick: A, paper: B}`` resolves to the active profile's entry; every profile
+is validated, not only the active one. Defaults live in params.yaml alone: every field below is
+required there, except those typed ``X | None``, which may be left out (None). A bad value stops
+with one line naming the file and the key, e.g.
+``params.yaml: train.lsvo.beta: expected a number, got 'abc'``, and an unknown key suggests the
+nearest valid one. Only stages and the CLI call this; library functions take plain values.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
+import types
+import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Union
 
 from pipeline.errors import InputError
 
 PROFILES = ("quick", "paper")
-DATA = Path("data")
+Profile = Literal["quick", "paper"]
+FlowMethod = Literal["bf", "dis", "farneback"]
+TrainedFlow = Literal["bf", "dis", "farneback", "flownet"]
+Arch = Literal["stvo", "lsvo"]
+Schedule = Literal["constant", "cosine"]
 
 
 def resolve(value: Any, profile: str) -> Any:
@@ -21,7 +33,7 @@ def resolve(value: Any, profile: str) -> Any:
     if isinstance(value, dict):
         if value and set(value) <= set(PROFILES):
             if profile not in value:
-                raise InputError(f"params.yaml: no {profile!r} value in {value}")
+                raise ValueError(f"no {profile!r} value in {value}")
             return resolve(value[profile], profile)
         return {k: resolve(v, profile) for k, v in value.items()}
     if isinstance(value, list):
@@ -29,78 +41,335 @@ def resolve(value: Any, profile: str) -> Any:
     return value
 
 
-@dataclass(frozen=True)
-class DatasetSpec:
-    """One entry of params.yaml's `datasets`."""
+def has_profile_values(value: Any) -> bool:
+    """Whether `value` holds a {quick: ..., paper: ...} mapping anywhere (its stage then depends on `profile`)."""
+    if isinstance(value, dict):
+        return (bool(value) and set(value) <= set(PROFILES)) or any(has_profile_values(v) for v in value.values())
+    if isinstance(value, list):
+        return any(has_profile_values(v) for v in value)
+    return False
 
-    name: str
-    source: str
+
+# --- sections -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """One entry of `datasets`: where its sequences come from and how they are split and sized."""
+
+    source: str                       # synthetic | download | a folder holding a local copy
     sequences: list[str]
     train: list[str]
     test: list[str]
-    width: int
-    height: int
+    size: tuple[int, int]             # network input width, height
     color: bool
     camera: str
-    layout: str = "kitti"
-    poses: str | None = None
+    layout: Literal["kitti", "malaga"]
+    poses: str | None = None          # Malaga: folder of user-supplied KITTI-format NN.txt
+    frames: int | None = None         # import only the first N frames of each sequence
+    name: str = dataclasses.field(default="", metadata={"from_key": True})
 
     @property
-    def raw(self) -> Path:
-        return DATA / "raw" / self.name
+    def width(self) -> int:
+        return self.size[0]
 
     @property
-    def frames(self) -> Path:
-        return DATA / "frames" / self.name
+    def height(self) -> int:
+        return self.size[1]
 
-    def frame_store(self, sequence: str) -> Path:
-        return self.frames / f"{sequence}.h5"
 
-    @property
-    def variants(self) -> Path:
-        return DATA / "variants" / self.name
+@dataclass(frozen=True)
+class Synth:
+    frames: int
+    width: int
+    height: int
+    seed: int
+    workers: int
+
+
+@dataclass(frozen=True)
+class Variants:
+    train: list[Literal["d1", "d2", "d3"]]
+    test: list[Literal["d1", "d2", "d3"]]
+
+
+@dataclass(frozen=True)
+class Blur:
+    radius: int
+    at: Literal["native", "resized"]
+
+
+@dataclass(frozen=True)
+class BroxSettings:
+    preset: Literal["pipeline", "opencv"]
+    batch_size: int
+
+
+@dataclass(frozen=True)
+class DisSettings:
+    preset: Literal["ultrafast", "fast", "medium"]
+
+
+@dataclass(frozen=True)
+class FlowNetSettings:
+    checkpoint: str
+    batch_size: int
+    size: tuple[int, int]             # network input (H, W)
+
+
+@dataclass(frozen=True)
+class Flow:
+    methods: list[FlowMethod]
+    chunk: int
+    dtype: Literal["int16", "float16"]
+    bf: BroxSettings
+    dis: DisSettings
+    flownet: FlowNetSettings
+    scheduler: str | None = None
+
+    def method_params(self, method: str) -> dict:
+        """The settings of one flow method as the flow store records them."""
+        return dataclasses.asdict(getattr(self, method)) if hasattr(self, method) else {}
+
+
+@dataclass(frozen=True)
+class FlowNetPretrain:
+    variant: Literal["S", "C"]
+    width: float
+    steps: int
+    batch_size: int
+    lr: float
+    lr_schedule: Schedule
+    size: tuple[int, int]
+    driving_fraction: float
+    driving_pairs: int
+    seed: int
+    chairs_pairs: int | None = None
+
+
+@dataclass(frozen=True)
+class Network:
+    """The training recipe of one architecture."""
+
+    epochs: int
+    batch_size: int
+    lr: float
+    lr_schedule: Schedule
+    beta: float
+    pose_loss: Literal["paper", "published"]
+    flow_weight: float | None = None            # LS-VO only: lambda of pose + lambda * flow
+    flow_loss: Literal["signed", "clipped"] | None = None
+
+
+@dataclass(frozen=True)
+class Train:
+    flows: list[TrainedFlow]          # flow stores the networks train on (one column each in the report)
+    archs: list[Arch]
+    seeds: list[int]                  # one training run per seed (a DVC matrix axis)
+    encoding: Literal["raw", "color"]
+    flow_scale: float
+    color_max_norm: float
+    rotation: Literal["euler", "quaternion"]
+    val_fraction: float
+    buffer_chunks: int
+    amp: bool
+    mirror: bool
+    checkpoint_seconds: float
+    lsvo: Network
+    stvo: Network
+
+
+@dataclass(frozen=True)
+class Ground:
+    min_row: float
+    min_parallax_deg: float
+    max_tilt_deg: float
+    tolerance: float
+    iterations: int
+    min_points: int
+    min_inlier_fraction: float
+
+
+@dataclass(frozen=True)
+class GeometricVo:
+    max_features: int
+    min_distance: int
+    quality: float
+    redetect_below: int
+    klt_window: int
+    klt_levels: int
+    klt_iterations: int
+    fb_threshold: float
+    ransac_threshold: float
+    ransac_prob: float
+    min_tracks: int
+    min_inliers: int
+    max_rotation_deg: float
+    static_flow_px: float
+    max_failed_run: int
+    max_failed_fraction: float
+    scale_window: int
+    seed: int
+    ground: Ground
+
+
+@dataclass(frozen=True)
+class Baseline:
+    camera_height: float
+    scale: Literal["ground", "gt"]
+    vo: GeometricVo
+
+
+@dataclass(frozen=True)
+class Evaluate:
+    mode: Literal["float64", "devkit"]
 
 
 @dataclass(frozen=True)
 class Params:
-    raw: dict
+    """All of params.yaml, resolved for `profile`."""
+
+    dataset: str                      # the dataset flow, prediction and evaluation run on
+    train_dataset: str                # the dataset the networks train on
+    profile: Profile
+    datasets: dict[str, Dataset]
+    synth: Synth
+    variants: Variants
+    blur: Blur
+    flow: Flow
+    flownet: FlowNetPretrain
+    train: Train
+    baseline: Baseline
+    evaluate: Evaluate
 
     @classmethod
     def load(cls, path: str | Path = "params.yaml") -> "Params":
+        """Parse and validate `path` for its own profile (every profile is checked)."""
         import yaml
 
         path = Path(path)
         if not path.is_file():
             raise InputError(f"{path}: params file not found (run from the project root)")
-        data = yaml.safe_load(path.read_text()) or {}
-        profile = data.get("profile", "quick")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as error:
+            raise InputError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
+        if not isinstance(data, dict):
+            raise InputError(f"{path}: expected a mapping of sections")
+        profile = data.get("profile")
         if profile not in PROFILES:
-            raise InputError(f"{path}: unknown profile {profile!r} (choose from {', '.join(PROFILES)})")
-        return cls(resolve(data, profile))
+            raise InputError(f"{path}: profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
+        parsed = {name: _parse_profile(cls, data, name, path) for name in PROFILES}
+        return dataclasses.replace(parsed[profile], profile=profile)
+
+    def spec(self, name: str | None = None) -> Dataset:
+        """The dataset `name` (default: the active `dataset`)."""
+        return self.datasets[name or self.dataset]
 
     @property
-    def profile(self) -> str:
-        return self.raw.get("profile", "quick")
-
-    def section(self, name: str) -> dict:
-        return dict(self.raw.get(name) or {})
-
-    def dataset(self, name: str | None = None) -> DatasetSpec:
-        """The spec of dataset `name` (default: the active `dataset`)."""
-        name = name or self.raw["dataset"]
-        datasets = self.raw.get("datasets", {})
-        if name not in datasets:
-            raise InputError(f"params.yaml: unknown dataset {name!r} (choose from {', '.join(datasets)})")
-        spec = datasets[name]
-        width, height = spec["size"]
-        return DatasetSpec(
-            name=name, source=str(spec["source"]), sequences=[str(s) for s in spec["sequences"]],
-            train=[str(s) for s in spec.get("train", [])], test=[str(s) for s in spec.get("test", [])],
-            width=int(width), height=int(height), color=bool(spec.get("color", True)),
-            camera=str(spec.get("camera", "auto")), layout=str(spec.get("layout", "kitti")),
-            poses=spec.get("poses"),
-        )
+    def test_data(self) -> Dataset:
+        """The dataset flow, prediction and evaluation run on."""
+        return self.spec(self.dataset)
 
     @property
-    def train_dataset(self) -> DatasetSpec:
-        return self.dataset(self.raw.get("train_dataset") or self.raw["dataset"])
+    def train_data(self) -> Dataset:
+        """The dataset the networks train on."""
+        return self.spec(self.train_dataset)
+
+    def network(self, arch: str) -> Network:
+        return getattr(self.train, arch)
+
+
+def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
+    try:
+        resolved = resolve(data, profile)
+    except ValueError as error:
+        raise InputError(f"{path}: {error}") from None
+    params = _convert(cls, resolved, "", path)
+    for key in ("dataset", "train_dataset"):
+        name = getattr(params, key)
+        if name not in params.datasets:
+            raise InputError(f"{path}: {key}: unknown dataset {name!r}{_suggest(name, params.datasets)}")
+    for name, spec in params.datasets.items():
+        unknown = sorted(set(spec.train + spec.test) - set(spec.sequences))
+        if unknown:
+            raise InputError(f"{path}: datasets.{name}: train/test sequences {', '.join(unknown)} not in its sequences")
+    return params
+
+
+def _suggest(key: str, valid) -> str:
+    close = difflib.get_close_matches(str(key), [str(v) for v in valid], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _fail(path: Path, where: str, message: str) -> typing.NoReturn:
+    raise InputError(f"{path}: {where}: {message}")
+
+
+def _describe(tp: Any) -> str:
+    names = {int: "an integer", float: "a number", str: "a string", bool: "true or false"}
+    if tp in names:
+        return names[tp]
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(str(a) for a in typing.get_args(tp))
+    if origin in (list, tuple):
+        return "a list"
+    return "a mapping"
+
+
+def _convert(tp: Any, value: Any, where: str, path: Path) -> Any:
+    """`value` checked against the type `tp` (dataclass, list, tuple, dict, Literal, scalar, X | None)."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _convert(inner, value, where, path)
+    if dataclasses.is_dataclass(tp):
+        return _dataclass(tp, value, where, path)
+    if origin is Literal:
+        if value not in args:
+            _fail(path, where, f"expected one of {', '.join(str(a) for a in args)}, got {value!r}"
+                               f"{_suggest(value, args) if isinstance(value, str) else ''}")
+        return value
+    if origin is list:
+        if not isinstance(value, list):
+            _fail(path, where, f"expected a list, got {value!r}")
+        return [_convert(args[0], v, f"{where}[{i}]", path) for i, v in enumerate(value)]
+    if origin is tuple:
+        if not isinstance(value, list) or len(value) != len(args):
+            _fail(path, where, f"expected a list of {len(args)} values, got {value!r}")
+        return tuple(_convert(a, v, f"{where}[{i}]", path) for i, (a, v) in enumerate(zip(args, value)))
+    if origin is dict:
+        if not isinstance(value, dict):
+            _fail(path, where, f"expected a mapping, got {value!r}")
+        return {k: _convert(args[1], v, f"{where}.{k}", path, ) if not dataclasses.is_dataclass(args[1])
+                else _dataclass(args[1], v, f"{where}.{k}", path, key=k) for k, v in value.items()}
+    ok = {bool: isinstance(value, bool), int: isinstance(value, int) and not isinstance(value, bool),
+          float: isinstance(value, (int, float)) and not isinstance(value, bool), str: isinstance(value, str)}
+    if not ok.get(tp, False):
+        _fail(path, where, f"expected {_describe(tp)}, got {value!r}")
+    return float(value) if tp is float else value
+
+
+def _dataclass(cls: type, value: Any, where: str, path: Path, key: str = "") -> Any:
+    if not isinstance(value, dict):
+        _fail(path, where or "params", f"expected a mapping, got {value!r}")
+    hints = typing.get_type_hints(cls)
+    fields = [f for f in dataclasses.fields(cls) if not f.metadata.get("from_key")]
+    names = [f.name for f in fields]
+    for name in value:
+        if name not in names:
+            _fail(path, f"{where}.{name}".lstrip("."), f"unknown key{_suggest(name, names)}")
+    values = {}
+    for f in fields:
+        here = f"{where}.{f.name}".lstrip(".")
+        if f.name not in value:
+            if f.default is dataclasses.MISSING:
+                _fail(path, here, "missing")
+            continue
+        values[f.name] = _convert(hints[f.name], value[f.name], here, path)
+    if any(f.metadata.get("from_key") for f in dataclasses.fields(cls)):
+        values["name"] = key
+    return cls(**values)

@@ -20,17 +20,10 @@ import numpy as np
 from pipeline.datasets.sequence import RawSequence, read_image
 from pipeline.errors import InputError
 from pipeline.geometry import scale_intrinsics
+from pipeline.imaging import resize
 from pipeline.io import atomic_path
 
 ImageTransform = Callable[[np.ndarray], np.ndarray]
-
-
-def resize(image: np.ndarray, width: int, height: int) -> np.ndarray:
-    """(H, W, C) uint8 -> (height, width, C) with area interpolation (anti-aliased downsizing)."""
-    import cv2
-
-    out = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
-    return out.reshape(height, width, image.shape[2])
 
 
 def write_frame_store(

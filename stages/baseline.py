@@ -7,32 +7,33 @@ the report shows "fail", as the paper's tables do.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from functools import partial
 
 import numpy as np
 
-from pipeline.config import DATA, Params
+from pipeline import experiments
+from pipeline.config import Params
 from pipeline.datasets.kitti import write_poses
-from pipeline.evaluation.baselines import run_variant
-from pipeline.evaluation.trivial import constant_velocity, zero_motion
+from pipeline.references.geometric import VoOptions, run_variant
+from pipeline.references.groundplane import GroundOptions
+from pipeline.references.trivial import constant_velocity, zero_motion
 from pipeline.frames import FrameStore
 from pipeline.geometry import pair_targets
 from pipeline.io import atomic_path, map_per_core
 from pipeline.variants import gaussian_blur, read_index, select, subsample
-from stages.common import log, progress_bar
-from stages.prepare import open_sequences
+from stages.common import log, open_sequences, progress_bar
 
-TEST_VARIANTS = ("d1", "d2", "d2blur")
 WALL_TIME_STATS = ("seconds", "ms_per_frame")  # left out of status.json so that reruns give identical files
 
 
 def mean_training_target(params: Params, step: int) -> np.ndarray:
     """Mean pose target of all step-k pairs of the training sequences (the constant-velocity model)."""
-    spec = params.train_dataset
+    spec = params.train_data
     targets = []
     for sequence in spec.train:
-        with FrameStore(spec.frame_store(sequence)) as store:
+        with FrameStore(experiments.frame_store(spec.name, sequence)) as store:
             rows = np.asarray(subsample(len(store), step))
             targets.append(pair_targets(store.poses, np.stack([rows[:-1], rows[1:]], axis=1)))
     if not targets:
@@ -41,28 +42,29 @@ def mean_training_target(params: Params, step: int) -> np.ndarray:
 
 
 def run(params: Params) -> None:
-    spec = params.dataset()
-    blur, options = params.section("blur"), params.section("baseline")
-    index = select(read_index(spec.variants / "index.json"), ["d1", "d2"], spec.test)
-    sequences = {s.name: s for s in open_sequences(params) if s.name in spec.test}
+    spec, blur, settings = params.test_data, params.blur, params.baseline
+    vo = dataclasses.asdict(settings.vo)
+    options = VoOptions(**{**vo, "ground": GroundOptions(**vo["ground"])})
+    index = select(read_index(experiments.variant_index(spec.name)), ["d1", "d2"], spec.test)
+    sequences = {s.name: s for s in open_sequences(spec) if s.name in spec.test}
     means = {step: mean_training_target(params, step) for step in (1, 2)}
-    with atomic_path(DATA / "predictions" / spec.name / "references") as out, \
-            progress_bar(len(sequences) * len(TEST_VARIANTS), "geometric VO") as advance:
+    with atomic_path(experiments.references_dir(spec.name)) as out, \
+            progress_bar(len(sequences) * len(experiments.TEST_VARIANTS), "geometric VO") as advance:
 
         def references(name: str, variant: str) -> dict:
             """Write the three references of one test group; returns its geometric run's status."""
             entry = index[f"{name}_{variant.removesuffix('blur')}"]
-            with FrameStore(spec.frame_store(name)) as store:
+            with FrameStore(experiments.frame_store(spec.name, name)) as store:
                 native_scale = store.attrs["native_width"] / store.attrs["width"]
                 frames = store.frames[entry["frames"]]
                 first = store.poses[entry["frames"][0]]
             group = f"{name}_{variant}"
             write_poses(out / "zero" / f"{group}.txt", zero_motion(len(frames), first))
             write_poses(out / "constant" / f"{group}.txt", constant_velocity(len(frames), means[entry["step"]], first))
-            radius = blur["radius"] * (native_scale if blur["at"] == "resized" else 1)
+            radius = blur.radius * (native_scale if blur.at == "resized" else 1)
             transform = partial(gaussian_blur, radius=round(radius)) if variant == "d2blur" else None
-            result = run_variant(sequences[name], frames, transform, scale=options["scale"],
-                                 camera_height=float(options["camera_height"]))
+            result = run_variant(sequences[name], frames, transform, scale=settings.scale,
+                                 camera_height=settings.camera_height, options=options)
             if not result.failed:
                 write_poses(out / "geometric" / f"{group}.txt", result.poses)
             log.info("geometric VO %s: %s", group, f"fail ({result.reason})" if result.failed else "ok")
@@ -71,6 +73,6 @@ def run(params: Params) -> None:
             return {"failed": result.failed, "reason": result.reason, "stats": stats}
 
         # One run per core: OpenCV's tracking and RANSAC release the GIL (28 -> 21.5 s for 9 runs on 2 cores).
-        groups = [(name, variant) for name in sequences for variant in TEST_VARIANTS]
+        groups = [(name, variant) for name in sequences for variant in experiments.TEST_VARIANTS]
         status = dict(zip((f"{n}_{v}" for n, v in groups), map_per_core(lambda group: references(*group), groups)))
         (out / "status.json").write_text(json.dumps(status, indent=1, default=lambda o: np.asarray(o).tolist()) + "\n")

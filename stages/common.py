@@ -1,4 +1,4 @@
-"""Shared helpers of the stage modules: logging, progress and the run names of the experiment matrix."""
+"""Shared helpers of the stage modules: logging, progress bars and the resource log."""
 
 from __future__ import annotations
 
@@ -10,15 +10,19 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from pipeline.config import DATA, DatasetSpec
+from pipeline import experiments
+from pipeline.config import Dataset
 from pipeline.io import interactive
 
 log = logging.getLogger("lsvo")
 
-# The paper's experiments: a training set and the test variants it is evaluated on.
-TRAININGS = {"d1": ["d1"], "d1d3": ["d1", "d3"]}
-TESTS = {"d1": ["d1"], "d1d3": ["d2", "d2blur"]}
-ARCHS = ("stvo", "lsvo")
+
+def open_sequences(spec: Dataset) -> list:
+    """The raw sequences (`pipeline.datasets.RawSequence`) of dataset `spec`, validated, in params order."""
+    from pipeline.datasets import open_raw_sequence
+
+    return [open_raw_sequence(spec.layout, experiments.raw_dir(spec.name), name, spec.camera, spec.poses,
+                              dataset=spec.name) for name in spec.sequences]
 
 
 def quiet() -> bool:
@@ -29,16 +33,6 @@ def quiet() -> bool:
 def setup_logging(verbose: bool = False) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", datefmt="%H:%M:%S")
-
-
-def parse_run(run: str) -> tuple[str, str, str]:
-    """'bf-lsvo-d1d3' -> ('bf', 'lsvo', 'd1d3'), validated."""
-    from pipeline.errors import InputError
-
-    parts = run.split("-")
-    if len(parts) != 3 or parts[1] not in ARCHS or parts[2] not in TRAININGS:
-        raise InputError(f"bad run name {run!r}: expected FLOW-ARCH-TRAIN with ARCH in {ARCHS}, TRAIN in {tuple(TRAININGS)}")
-    return parts[0], parts[1], parts[2]
 
 
 @contextmanager
@@ -75,8 +69,3 @@ def record_resources(command: str) -> Iterator[None]:
                "peak_mb": round(peak_mb), "started": round(began, 2)}
         with open(os.environ["LSVO_STAGE_LOG"], "a") as out:
             out.write(json.dumps(row) + "\n")
-
-
-def store_path(spec: DatasetSpec, method: str, variant: str) -> str:
-    """The flow store of one dataset, method and variant (one DVC output each)."""
-    return str(DATA / "flow" / spec.name / method / f"{variant}.zarr")

@@ -2,20 +2,21 @@
 
 from __future__ import annotations
 
+from pipeline import experiments
 from pipeline.config import Params
 from pipeline.flowstore import compute_store
 from pipeline.variants import BLURRED, read_index, select
-from stages.common import log, quiet, store_path
+from stages.common import log, quiet
 
 
 def run(params: Params, method: str, variant: str, scheduler: str | None = None) -> None:
-    spec = params.dataset()
-    section = params.section("flow")
-    index_file = spec.variants / "blur" / "index.json" if variant in BLURRED else spec.variants / "index.json"
+    spec, settings = params.test_data, params.flow
+    index_file = (experiments.blur_dir(spec.name) / "index.json" if variant in BLURRED
+                  else experiments.variant_index(spec.name))
     groups = select(read_index(index_file), [variant])
     summary = compute_store(
-        store_path(spec, method, variant), groups, method, dict(section.get(method) or {}),
-        chunk_size=int(section["chunk"]), dtype=section["dtype"], scheduler=scheduler or section.get("scheduler"),
+        str(experiments.flow_store(spec.name, method, variant)), groups, method, settings.method_params(method),
+        chunk_size=settings.chunk, dtype=settings.dtype, scheduler=scheduler or settings.scheduler,
         progress=not quiet(), size=(spec.height, spec.width),
     )
     log.info("flow %s %s: %d groups, %d chunks computed in %.1f s (flow %.1f s, write %.1f s)", method, variant,

@@ -7,6 +7,7 @@ imported with `lsvo flownet import` at the same path replaces it.
 
 from __future__ import annotations
 
+from pipeline import experiments
 from pipeline.config import Params
 from pipeline.datasets.synthetic.pairs import cycle_random, driving_pairs
 from pipeline.flow.flownet.pretrain import pretrain
@@ -14,16 +15,15 @@ from stages.common import log, quiet
 
 
 def run(params: Params) -> None:
-    section = params.section("flownet")
-    world = params.dataset("synthetic")
-    height, width = section["size"]
-    seed = int(section["seed"])
-    pool = driving_pairs(world.raw, world.train, width, height, int(section["driving_pairs"]), seed=seed)
+    settings = params.flownet
+    world = params.spec("synthetic")
+    height, width = settings.size
+    pool = driving_pairs(experiments.raw_dir(world.name), world.train, width, height, settings.driving_pairs,
+                         seed=settings.seed)
     info = pretrain(
-        params.section("flow")["flownet"]["checkpoint"], variant=section["variant"], width=float(section["width"]),
-        steps=int(section["steps"]), batch_size=int(section["batch_size"]), lr=float(section["lr"]),
-        lr_schedule=section["lr_schedule"],
-        size=(height, width), seed=seed, n_pairs=section.get("chairs_pairs"),
-        extra_pairs=cycle_random(pool, seed), extra_fraction=float(section["driving_fraction"]), progress=not quiet(),
+        params.flow.flownet.checkpoint, variant=settings.variant, width=settings.width, steps=settings.steps,
+        batch_size=settings.batch_size, lr=settings.lr, lr_schedule=settings.lr_schedule, size=(height, width),
+        seed=settings.seed, n_pairs=settings.chairs_pairs, extra_pairs=cycle_random(pool, settings.seed),
+        extra_fraction=settings.driving_fraction, progress=not quiet(),
     )
-    log.info("FlowNet%s pretrained: %s", section["variant"], {k: v for k, v in info.items() if k != "training"})
+    log.info("FlowNet%s pretrained: %s", settings.variant, {k: v for k, v in info.items() if k != "training"})

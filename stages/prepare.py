@@ -2,27 +2,21 @@
 
 from __future__ import annotations
 
+from pipeline import experiments
 from pipeline.config import Params
-from pipeline.datasets import open_raw_sequence
 from pipeline.frames import write_frame_store
 from pipeline.io import map_per_core
-from stages.common import log, progress_bar
-
-
-def open_sequences(params: Params):
-    """The active dataset's raw sequences, validated, in params order."""
-    spec = params.dataset()
-    return [open_raw_sequence(spec.layout, spec.raw, name, spec.camera, spec.poses, dataset=spec.name)
-            for name in spec.sequences]
+from stages.common import log, open_sequences, progress_bar
 
 
 def run(params: Params) -> None:
-    spec = params.dataset()
-    sequences = open_sequences(params)
+    spec = params.test_data
+    sequences = open_sequences(spec)
     total = sum(len(s) for s in sequences)
     log.info("prepare %s: %d sequences, %d frames -> %dx%d %s", spec.name, len(sequences), total,
              spec.width, spec.height, "colour" if spec.color else "grey")
     with progress_bar(total, f"prepare {spec.name}") as advance:
         # A sequence per core: PNG decoding and resizing release the GIL.
-        map_per_core(lambda sequence: write_frame_store(spec.frame_store(sequence.name), sequence, spec.width,
-                                                        spec.height, spec.color, progress=advance), sequences)
+        map_per_core(lambda sequence: write_frame_store(experiments.frame_store(spec.name, sequence.name), sequence,
+                                                        spec.width, spec.height, spec.color, progress=advance),
+                     sequences)

@@ -8,32 +8,33 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from pipeline import experiments
 from pipeline.config import Params
 from stages.common import log, quiet
 
 
 def run(params: Params) -> None:
-    spec = params.dataset()
+    spec = params.test_data
+    target = experiments.raw_dir(spec.name)
     if spec.source == "synthetic":
         from pipeline.datasets.synthetic import render_dataset
 
-        synth = params.section("synth")
-        log.info("render the synthetic world: %d sequences x %d frames", len(spec.sequences), synth["frames"])
-        render_dataset(spec.raw, sequences=spec.sequences, frames=int(synth["frames"]), width=int(synth["width"]),
-                       height=int(synth["height"]), seed=int(synth["seed"]), workers=int(synth["workers"]),
-                       progress=not quiet())
+        synth = params.synth
+        log.info("render the synthetic world: %d sequences x %d frames", len(spec.sequences), synth.frames)
+        render_dataset(target, sequences=spec.sequences, frames=synth.frames, width=synth.width,
+                       height=synth.height, seed=synth.seed, workers=synth.workers, progress=not quiet())
     elif spec.layout == "malaga":
         from pipeline.datasets.malaga import download_malaga, import_malaga
 
         if spec.source == "download":
-            download_malaga(spec.raw, extracts=spec.sequences, progress=not quiet())
+            download_malaga(target, extracts=spec.sequences, progress=not quiet())
         else:
-            import_malaga(Path(spec.source), spec.raw, extracts=spec.sequences, mode="link")
+            import_malaga(Path(spec.source), target, extracts=spec.sequences, mode="link")
     else:
         from pipeline.datasets.download import download_kitti, import_kitti
 
         if spec.source == "download":
             parts = ("poses", "calib", "color" if spec.color else "gray")
-            download_kitti(spec.raw, parts=parts, sequences=spec.sequences, progress=not quiet())
+            download_kitti(target, parts=parts, sequences=spec.sequences, progress=not quiet())
         else:
-            import_kitti(Path(spec.source), spec.raw, sequences=spec.sequences, camera=spec.camera, mode="link")
+            import_kitti(Path(spec.source), target, sequences=spec.sequences, camera=spec.camera, mode="link")

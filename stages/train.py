@@ -1,32 +1,32 @@
-"""Stage `train`: one network on one flow store's training groups -> data/models/<dataset>/<run>/."""
+"""Stage `train`: one run (flow x network x training set x seed) on the training groups of its flow store."""
 
 from __future__ import annotations
 
-from pipeline.config import DATA, Params
-from pipeline.training import TrainConfig, train
-from stages.common import TRAININGS, log, parse_run, quiet, store_path
+from pipeline import experiments
+from pipeline.config import Params
+from pipeline.vo.train import TrainConfig, train
+from stages.common import log, quiet
 
 
-def config(params: Params, arch: str) -> TrainConfig:
-    """The TrainConfig of `arch` from params.yaml's `train` section."""
-    section = params.section("train")
-    net = section[arch]
+def config(params: Params, run: experiments.Run) -> TrainConfig:
+    """The TrainConfig of `run` from params.yaml's `train` section."""
+    section, net = params.train, params.network(run.arch)
     return TrainConfig(
-        arch=arch, epochs=int(net["epochs"]), batch_size=int(net["batch_size"]), lr=float(net["lr"]),
-        seed=int(section["seed"]), encoding=section["encoding"], flow_scale=float(section["flow_scale"]),
-        rotation=section["rotation"], pose_loss=net.get("pose_loss", "paper"), beta=net.get("beta"),
-        flow_loss=net.get("flow_loss", "signed"), flow_weight=float(net.get("flow_weight", 1.0)),
-        val_fraction=float(section["val_fraction"]), mirror=bool(section.get("mirror", False)),
-        lr_schedule=net["lr_schedule"],
+        arch=run.arch, epochs=net.epochs, batch_size=net.batch_size, lr=net.lr, lr_schedule=net.lr_schedule,
+        seed=run.seed, encoding=section.encoding, flow_scale=section.flow_scale,
+        color_max_norm=section.color_max_norm, rotation=section.rotation, pose_loss=net.pose_loss, beta=net.beta,
+        flow_loss=net.flow_loss, flow_weight=net.flow_weight,
+        val_fraction=section.val_fraction, buffer_chunks=section.buffer_chunks, amp=section.amp,
+        mirror=section.mirror,
     )
 
 
 def run(params: Params, run_name: str) -> None:
-    flow, arch, training = parse_run(run_name)
-    spec = params.train_dataset
-    sources = [(store_path(spec, flow, variant), f"{sequence}_{variant}")
-               for variant in TRAININGS[training] for sequence in spec.train]
-    history = train(sources, DATA / "models" / spec.name / run_name, config(params, arch), progress=not quiet(),
-                    checkpoint_seconds=float(params.section("train")["checkpoint_seconds"]))
+    run_ = experiments.parse_run(run_name)
+    spec = params.train_data
+    sources = [(str(experiments.flow_store(spec.name, run_.flow, variant)), f"{sequence}_{variant}")
+               for variant in run_.train_variants for sequence in spec.train]
+    history = train(sources, experiments.model_dir(spec.name, run_), config(params, run_), progress=not quiet(),
+                    checkpoint_seconds=params.train.checkpoint_seconds)
     if history:
         log.info("train %s: %d epochs, last %s", run_name, len(history), history[-1])

@@ -10,7 +10,19 @@ import pytest
 
 os.environ.setdefault("CI", "1")  # no progress bars in tests
 
-REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"
+ROOT = Path(__file__).resolve().parents[1]
+REFERENCE = ROOT.parent / "shared" / "reference"
+
+
+def train_config(arch: str = "lsvo", **overrides):
+    """The project's TrainConfig of `arch` (params.yaml, the one home of its defaults), with `overrides`."""
+    import dataclasses
+
+    from pipeline.config import Params
+    from pipeline.experiments import Run
+    from stages.train import config
+
+    return dataclasses.replace(config(Params.load(ROOT / "params.yaml"), Run("bf", arch, "d1", 0)), **overrides)
 
 
 @pytest.fixture(scope="session")

@@ -5,15 +5,8 @@ import pytest
 import torch
 
 from pipeline.errors import InputError
-from pipeline.flow.encode import (
-    color_wheel,
-    flow_to_color,
-    flow_to_color_batch,
-    read_flo,
-    read_flow,
-    write_flo,
-    write_flow,
-)
+from pipeline.flow.encode import read_flo, read_flow, write_flo, write_flow
+from pipeline.flowcolor import color_wheel, flow_to_color, flow_to_color_batch
 
 
 def unit_flows() -> np.ndarray:

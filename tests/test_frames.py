@@ -74,7 +74,7 @@ def test_blurred_variant_blurs_at_native_resolution(tiny_kitti, tmp_path):
         np.testing.assert_array_equal(blurred.frames, [0, 2, 4])
         np.testing.assert_array_equal(blurred.poses, plain.poses[[0, 2, 4]])
         from pipeline.datasets.sequence import read_image
-        from pipeline.frames import resize
+        from pipeline.imaging import resize
 
         expected = resize(gaussian_blur(read_image(sequence.image_paths[2], True), 2), 32, 12)
         np.testing.assert_array_equal(blurred.read([1])[0], expected)

@@ -148,14 +148,14 @@ def test_bad_arguments():
 
 def test_prepare_input_raw_scales_pixels():
     flow = np.arange(2 * 2 * 3 * 4, dtype=np.float32).reshape(2, 2, 3, 4)
-    out = prepare_input(flow, "raw", 0.5)
+    out = prepare_input(flow, "raw", 0.5, 32.0)
     assert out.dtype == np.float32 and out.shape == (2, 2, 3, 4)
     np.testing.assert_array_equal(out, flow * 0.5)
     assert input_channels("raw") == 2 and input_channels("color") == 3
 
 
 def test_prepare_input_colour_is_channels_first():
-    encode = pytest.importorskip("pipeline.flow.encode")
+    from pipeline import flowcolor as encode
     flow = np.zeros((2, 2, 6, 8), np.float32)
     flow[0, 0] = 8.0  # rightward at a quarter of the saturation magnitude
     out = prepare_input(flow, "color", flow_scale=123.0, color_max_norm=32.0)  # flow_scale unused

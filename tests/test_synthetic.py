@@ -221,7 +221,7 @@ def test_resize_flow_scales_and_masks():
 
 def test_driving_pairs_are_exact_and_do_not_depend_on_threads(tiny):
     from pipeline.datasets.synthetic.pairs import driving_pairs
-    from pipeline.frames import resize
+    from pipeline.imaging import resize
 
     pairs = driving_pairs(tiny, ["00", "05"], 80, 24, 6, steps=(2,), seed=3, workers=2)
     serial = driving_pairs(tiny, ["00", "05"], 80, 24, 6, steps=(2,), seed=3, workers=1)

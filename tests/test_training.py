@@ -14,15 +14,17 @@ import pytest
 import torch
 import zarr
 
+from conftest import train_config
 from pipeline.datasets.kitti import read_poses
 from pipeline.errors import InputError
 from pipeline.flowstore import open_flow_group
 from pipeline.geometry import pose_to_target, target_to_pose, trajectory_from_targets
-from pipeline.predict import Predictor, predict_targets, predict_to_file, predict_trajectory
-from pipeline.training import (
-    ChunkLoader, TrainConfig, batch_transform, cpu_has_native_bf16, data_identity, learning_rate, load_checkpoint,
-    open_sources, prefetch, split_chunks, train,
-)
+from pipeline.schedule import learning_rate
+from pipeline.vo.checkpoints import load_checkpoint
+from pipeline.vo.device import cpu_has_native_bf16
+from pipeline.vo.loader import ChunkLoader, batch_transform, data_identity, mirror_pairs, open_sources, prefetch, split_chunks
+from pipeline.vo.predict import Predictor, predict_targets, predict_to_file, predict_trajectory
+from pipeline.vo.train import train
 
 H, W = 40, 56  # the smallest round size both networks accept
 CHUNK = 4
@@ -71,7 +73,7 @@ def loader_for(store: str, shuffle: bool = True, seed: int = 0, batch_size: int 
     sources = [(store, "00_d1"), (store, "01_d1")]
     groups = [Spy(g) for g in open_sources(sources)]
     train_chunks, _ = split_chunks(groups, [name for _, name in sources])
-    transform = batch_transform("raw", 1.0, "euler")
+    transform = batch_transform("raw", 1.0, "euler", 32.0)
     loader = ChunkLoader(groups, train_chunks, batch_size, transform, shuffle=shuffle, seed=seed,
                          buffer_chunks=buffer_chunks)
     return loader, groups
@@ -111,7 +113,7 @@ def test_loader_without_shuffle_is_in_order(store):
 
 def test_loader_values_are_the_stored_flow_scaled(store):
     groups = open_sources([(store, "01_d1")])
-    loader = ChunkLoader(groups, split_chunks(groups, ["01_d1"])[0], 10, batch_transform("raw", 0.5, "quaternion"))
+    loader = ChunkLoader(groups, split_chunks(groups, ["01_d1"])[0], 10, batch_transform("raw", 0.5, "quaternion", 32.0))
     (x, y), = list(loader.epoch())
     flow, pose_rel = open_flow_group(store, "01_d1").read(0, 10)
     np.testing.assert_array_equal(x.numpy(), flow * 0.5)
@@ -149,7 +151,8 @@ def without_seconds(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
 
 
-CONFIG = TrainConfig(arch="lsvo", epochs=2, batch_size=4, lr=1e-4, seed=0, val_sequences=("01",), buffer_chunks=2)
+CONFIG = train_config("lsvo", epochs=2, batch_size=4, lr=1e-4, lr_schedule="constant", seed=0, val_sequences=("01",),
+                      buffer_chunks=2, flow_scale=1 / 255, beta=20.0, val_fraction=0.0)
 
 
 def test_resume_equals_uninterrupted_and_is_deterministic(store, tmp_path):
@@ -193,13 +196,13 @@ def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, mon
 
 def test_checkpoints_are_written_at_most_every_checkpoint_seconds_and_after_the_last_epoch(store, tmp_path,
                                                                                            monkeypatch):
-    import pipeline.training
+    import pipeline.vo.train
 
     sources = [(store, "00_d1")]
     config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=3)
     saves = []
-    real = pipeline.training.save_checkpoint
-    monkeypatch.setattr(pipeline.training, "save_checkpoint", lambda path, state: (saves.append(state["epoch"]),
+    real = pipeline.vo.train.save_checkpoint
+    monkeypatch.setattr(pipeline.vo.train, "save_checkpoint", lambda path, state: (saves.append(state["epoch"]),
                                                                                    real(path, state)))
     history = train(sources, tmp_path / "a", config, num_threads=1, checkpoint_seconds=3600)
     assert saves == [3]
@@ -349,7 +352,7 @@ def test_colour_encoding_trains_and_predicts(store, tmp_path):
 
 def test_mixed_precision_type_per_device(monkeypatch):
     """float16 on CUDA; bf16 only on a CPU with native bf16 units (emulated bf16 would be slower)."""
-    from pipeline import training
+    from pipeline.vo import device as training
 
     assert training.autocast_dtype(torch.device("cuda")) == torch.float16
     monkeypatch.setattr(training, "cpu_has_native_bf16", lambda: True)
@@ -364,7 +367,8 @@ def test_float32_and_mixed_precision_training_agree_closely(store, tmp_path):
         pytest.skip("this CPU has no native bf16: amp trains in float32 here")
     rows = {}
     for amp in (False, True):
-        config = TrainConfig(arch="stvo", epochs=1, batch_size=8, amp=amp, flow_scale=0.1)
+        config = train_config("stvo", epochs=1, batch_size=8, amp=amp, flow_scale=0.1, lr_schedule="constant", beta=20.0,
+                              val_fraction=0.0)
         rows[amp] = train([(store, "00_d1")], tmp_path / str(amp), config, progress=False)[0]
     assert rows[True]["train_loss"] == pytest.approx(rows[False]["train_loss"], rel=0.05)
 
@@ -375,7 +379,6 @@ def test_mirrored_pair_is_the_flow_of_the_mirrored_motion():
     of the mirrored scene and motion: flow and target are mirrored consistently."""
     from pipeline.datasets.synthetic import gt_flow
     from pipeline.geometry import euler_zyx_to_matrix, pose_to_target
-    from pipeline.training import mirror_pairs
 
     h, w = 30, 41
     K = np.array([[40.0, 0, (w - 1) / 2], [0, 40.0, (h - 1) / 2], [0, 0, 1]])
@@ -400,7 +403,7 @@ def test_mirroring_loader_is_seeded_and_keeps_every_pair(store):
     sources = [(store, "00_d1"), (store, "01_d1")]
     groups = open_sources(sources)
     chunks, _ = split_chunks(groups, [name for _, name in sources])
-    transform = batch_transform("raw", 1.0, "euler")
+    transform = batch_transform("raw", 1.0, "euler", 32.0)
 
     def epoch(e: int):
         loader = ChunkLoader(groups, chunks, 5, transform, shuffle=True, seed=1, mirror=True)

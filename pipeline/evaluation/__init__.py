@@ -1,1 +1,1 @@
-"""Evaluation: the KITTI odometry metric, trivial reference trajectories, plots and the report."""
+"""Evaluation: the KITTI odometry metric, trajectory alignment and errors, plots and the report."""

@@ -28,15 +28,14 @@ from typing import Literal
 import numpy as np
 from matplotlib.figure import Figure
 
+from pipeline.experiments import TEST_VARIANTS, variant_label
 from pipeline.evaluation.plots import error_figure, png_bytes, trajectory_figure
 from pipeline.io import atomic_path
 
 METHODS: tuple[str, ...] = (
     "geometric", "ST-VO (Flow)", "ST-VO (BF)", "LS-VO (Flow)", "LS-VO (BF)", "zero motion", "constant velocity",
 )
-VARIANTS: tuple[str, ...] = ("d1", "d2", "d2 + blur")
-# Variant names used in data/ (pipeline.variants) -> the report's row labels.
-VARIANT_LABELS = {"d1": "d1", "d2": "d2", "d3": "d3", "d2blur": "d2 + blur"}
+VARIANTS: tuple[str, ...] = tuple(variant_label(v) for v in TEST_VARIANTS)
 FAIL = "fail"
 MISSING = "–"
 T_DIGITS, R_DIGITS = 2, 4
@@ -88,11 +87,6 @@ class _Grid:
     def sequences(self, variant: str) -> list[str]:
         runs = [run for (v, _), run in self.runs.items() if v == variant and not run.failed]
         return sorted({name for run in runs for name in run.evaluation["sequences"]})
-
-
-def variant_label(variant: str) -> str:
-    """Row label of a variant name ("d2blur" -> "d2 + blur"); labels map to themselves."""
-    return VARIANT_LABELS.get(variant, variant)
 
 
 def _ordered(preferred: Sequence[str], seen: Sequence[str]) -> tuple[str, ...]:

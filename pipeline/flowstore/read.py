@@ -130,7 +130,7 @@ def show_png(store: str, group: str, index: int, frame_store: str | None = None)
     """
     import cv2
 
-    from pipeline.flow.encode import flow_to_color
+    from pipeline.flowcolor import flow_to_color
     from pipeline.frames import FrameStore
 
     g = open_flow_group(store, group)

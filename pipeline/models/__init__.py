@@ -20,14 +20,6 @@ Arch = Literal["lsvo", "stvo"]
 Encoding = Literal["raw", "color"]
 ARCHS: dict[str, type[nn.Module]] = {"lsvo": LSVO, "stvo": STVO}
 CHANNELS: dict[str, int] = {"raw": 2, "color": 3}
-# Published-code parity: raw flow divided by 255, so that the paper's loss weights (beta, lambda)
-# keep the balance they were tuned at; at 300x94 real KITTI flow (DIS on kitti_mini) has a median
-# |flow| of 5 px and a 99th percentile of 18-33 px (d1-d3), so inputs stay well inside [-1, 1].
-DEFAULT_FLOW_SCALE = 1.0 / 255.0
-# Colour encoding: flow magnitude (pixels) of full saturation, one value for the whole dataset so
-# that colour keeps the magnitude (a per-image maximum would hide the speed); 32 px is about the
-# 99th percentile of d2 flow at 300x94 above (d3 flow beyond it is darkened, not clipped).
-DEFAULT_COLOR_MAX_NORM = 32.0
 
 
 def build_model(
@@ -48,18 +40,20 @@ def input_channels(encoding: Encoding) -> int:
 
 def prepare_input(
     flow: np.ndarray,
-    encoding: Encoding = "raw",
-    flow_scale: float = DEFAULT_FLOW_SCALE,
-    color_max_norm: float = DEFAULT_COLOR_MAX_NORM,
+    encoding: Encoding,
+    flow_scale: float,
+    color_max_norm: float,
 ) -> np.ndarray:
     """Flow (B, 2, H, W) pixels -> network input (B, C, H, W) float32.
 
-    raw: u, v times flow_scale; color: the colour-wheel RGB in [0, 1] (`pipeline.flow.encode`),
-    saturated at color_max_norm pixels (flow_scale does not apply).
+    raw: u, v times flow_scale (params.yaml `train.flow_scale`; the published code: 1/255); color:
+    the colour-wheel RGB in [0, 1] (`pipeline.flowcolor`), saturated at color_max_norm pixels
+    (`train.color_max_norm`: one value for the whole dataset so that colour keeps the magnitude),
+    flow_scale unused.
     """
     input_channels(encoding)
     if encoding == "color":
-        from pipeline.flow.encode import flow_to_color_batch
+        from pipeline.flowcolor import flow_to_color_batch
 
         return flow_to_color_batch(flow, color_max_norm)
     return np.ascontiguousarray(flow, dtype=np.float32) * np.float32(flow_scale)

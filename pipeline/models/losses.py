@@ -22,18 +22,17 @@ import torch
 
 PoseLoss = Literal["paper", "published"]
 FlowLoss = Literal["signed", "clipped"]
-DEFAULT_BETA: dict[str, float] = {"paper": 20.0, "published": 50.0}
+POSE_LOSSES = ("paper", "published")
 CLIP = 1e-7  # Keras' epsilon, what the published code clipped at
 TINY = 1e-30  # keeps sqrt's gradient finite where a pixel's error is exactly zero
 
 
 def pose_loss(
-    pred: torch.Tensor, target: torch.Tensor, kind: PoseLoss = "paper", beta: float | None = None
+    pred: torch.Tensor, target: torch.Tensor, kind: PoseLoss, beta: float
 ) -> torch.Tensor:
-    """pred, target (B, 6|7) -> scalar; beta None takes the kind's default (20 paper, 50 published)."""
-    if kind not in DEFAULT_BETA:
-        raise ValueError(f"unknown pose loss {kind!r}; expected one of {sorted(DEFAULT_BETA)}")
-    beta = DEFAULT_BETA[kind] if beta is None else beta
+    """pred, target (B, 6|7) -> scalar; beta weighs the rotation terms (the paper: 20, the published code: 50)."""
+    if kind not in POSE_LOSSES:
+        raise ValueError(f"unknown pose loss {kind!r}; expected one of {', '.join(POSE_LOSSES)}")
     sq = (pred.float() - target.float()) ** 2
     trans, rot = sq[:, :3].sum(1), sq[:, 3:].sum(1)
     if kind == "paper":
@@ -53,14 +52,17 @@ def total_loss(
     recon: torch.Tensor | None,
     flow: torch.Tensor,
     *,
-    pose_kind: PoseLoss = "paper",
-    beta: float | None = None,
-    flow_kind: FlowLoss = "signed",
-    flow_weight: float = 1.0,
+    pose_kind: PoseLoss,
+    beta: float,
+    flow_kind: FlowLoss | None,
+    flow_weight: float | None,
 ) -> dict[str, torch.Tensor]:
-    """``{"loss", "pose", "flow"}``: pose + flow_weight * flow; flow is 0 without a reconstruction (ST-VO)."""
+    """``{"loss", "pose", "flow"}``: pose + flow_weight * flow; flow is 0 without a reconstruction (ST-VO,
+    whose flow_kind and flow_weight are None)."""
     pose = pose_loss(pose_pred, pose_true, pose_kind, beta)
-    flow_term = flow_loss(recon, flow, flow_kind) if recon is not None else pose.new_zeros(())
+    if recon is None:
+        return {"loss": pose, "pose": pose, "flow": pose.new_zeros(())}
+    flow_term = flow_loss(recon, flow, flow_kind)
     return {"loss": pose + flow_weight * flow_term, "pose": pose, "flow": flow_term}
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from pipeline.datasets.kitti import open_sequence
 from pipeline.datasets.sequence import read_image
 from pipeline.datasets.synthetic.groundtruth import gt_flow_at_size, load_depth
-from pipeline.frames import resize
+from pipeline.imaging import resize
 
 Pair = tuple[np.ndarray, np.ndarray, np.ndarray]  # img1 (H, W, 3) uint8, img2, flow (2, H, W) float32
 

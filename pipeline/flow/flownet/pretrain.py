@@ -22,7 +22,7 @@ from tqdm import tqdm
 from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
 from pipeline.io import interactive, retain_freed_memory
-from pipeline.training import learning_rate, set_learning_rate
+from pipeline.schedule import learning_rate, set_learning_rate
 
 from . import default_device, infer_flow
 from .checkpoints import NORMALISATIONS, read_torch_file, checkpoint_info, make_checkpoint, save_checkpoint

@@ -28,7 +28,7 @@ import numpy as np
 
 from pipeline.datasets.sequence import RawSequence, read_image
 from pipeline.errors import InputError
-from pipeline.evaluation.groundplane import GroundOptions, ground_scale
+from pipeline.references.groundplane import GroundOptions, ground_scale
 from pipeline.geometry import chain, relative_pose, to_homogeneous
 
 Scale = Literal["ground", "gt"]

@@ -18,7 +18,9 @@ from pipeline import geometry
 from pipeline.datasets.kitti import write_poses
 from pipeline.errors import InputError
 from pipeline.models import build_model
-from pipeline.training import Chunk, ChunkLoader, autocast_dtype, batch_transform, load_checkpoint, open_sources
+from pipeline.vo.checkpoints import load_checkpoint
+from pipeline.vo.device import autocast_dtype
+from pipeline.vo.loader import Chunk, ChunkLoader, batch_transform, open_sources
 
 
 @dataclasses.dataclass

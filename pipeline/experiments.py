@@ -1,0 +1,203 @@
+"""The paper's experiment table and the pipeline's data layout: the one home of both.
+
+A *run* is one trained network: flow method x architecture x training set x seed, named
+``bf-lsvo-d1d3-s0``. Its *method* (``bf-lsvo``) is a column of the report, its *training* decides
+the variants it trains on and the variants it is tested on (the paper's three experiments: train d1
+test d1; train d1 + d3, test d2 and blurred d2). The references (geometric VO, zero motion,
+constant velocity) are tested on every test variant. Flows, architectures and seeds come from
+params.yaml (`train.flows`, `train.archs`, `train.seeds`), which dvc.yaml's matrices read too;
+the trainings are the paper's and fixed here (dvc.yaml has one train and one predict group each).
+
+Every output path of the pipeline is a function below; stages and the report call them, nothing
+else spells a path under data/. Frame steps of the variants live in `pipeline.variants`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+from pipeline.errors import InputError
+
+DATA = Path("data")
+
+TRAININGS: dict[str, tuple[str, ...]] = {"d1": ("d1",), "d1d3": ("d1", "d3")}   # training -> variants trained on
+TESTS: dict[str, tuple[str, ...]] = {"d1": ("d1",), "d1d3": ("d2", "d2blur")}    # training -> variants tested on
+TEST_VARIANTS = ("d1", "d2", "d2blur")
+REFERENCES = ("geometric", "zero", "constant")
+
+ARCH_LABELS = {"stvo": "ST-VO", "lsvo": "LS-VO"}
+FLOW_LABELS = {"bf": "BF", "flownet": "Flow", "dis": "DIS", "farneback": "Farneback"}
+REFERENCE_LABELS = {"geometric": "geometric", "zero": "zero motion", "constant": "constant velocity"}
+VARIANT_LABELS = {"d1": "d1", "d2": "d2", "d3": "d3", "d2blur": "d2 + blur"}
+TRIVIAL_LABELS = (REFERENCE_LABELS["zero"], REFERENCE_LABELS["constant"])
+
+# Fixed colours so that a method looks the same in every figure; ground truth is always black.
+COLOURS = {
+    "geometric": "#7f7f7f",
+    "ST-VO (Flow)": "#1f77b4",
+    "ST-VO (BF)": "#17becf",
+    "LS-VO (Flow)": "#d62728",
+    "LS-VO (BF)": "#ff7f0e",
+    "ST-VO (DIS)": "#2ca02c",
+    "LS-VO (DIS)": "#e377c2",
+    "zero motion": "#8c564b",
+    "constant velocity": "#9467bd",
+}
+_FALLBACK = ("#bcbd22", "#393b79", "#637939", "#843c39", "#7b4173")
+
+
+@dataclass(frozen=True, order=True)
+class Run:
+    """One trained network of the experiment table."""
+
+    flow: str
+    arch: str
+    training: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        """'bf-lsvo-d1d3-s0': the run's folder under data/models and data/predictions."""
+        return f"{self.method}-{self.training}-s{self.seed}"
+
+    @property
+    def method(self) -> str:
+        """'bf-lsvo': the report column the run belongs to."""
+        return f"{self.flow}-{self.arch}"
+
+    @property
+    def label(self) -> str:
+        """'LS-VO (BF)'."""
+        return method_label(self.method)
+
+    @property
+    def train_variants(self) -> tuple[str, ...]:
+        return TRAININGS[self.training]
+
+    @property
+    def test_variants(self) -> tuple[str, ...]:
+        return TESTS[self.training]
+
+
+def parse_run(name: str) -> Run:
+    """'bf-lsvo-d1d3-s0' -> Run('bf', 'lsvo', 'd1d3', 0), validated."""
+    parts = name.split("-")
+    if (len(parts) != 4 or parts[1] not in ARCH_LABELS or parts[2] not in TRAININGS
+            or not parts[3].startswith("s") or not parts[3][1:].isdigit()):
+        raise InputError(f"bad run name {name!r}: expected FLOW-ARCH-TRAINING-sSEED with ARCH in "
+                         f"{tuple(ARCH_LABELS)}, TRAINING in {tuple(TRAININGS)}, e.g. bf-lsvo-d1d3-s0")
+    return Run(parts[0], parts[1], parts[2], int(parts[3][1:]))
+
+
+def runs(flows: Iterable[str], archs: Iterable[str], seeds: Iterable[int]) -> list[Run]:
+    """Every run of the table, in report order (flow, architecture, training, seed)."""
+    return [Run(f, a, t, s) for f, a, t, s in itertools.product(flows, archs, TRAININGS, seeds)]
+
+
+def method_label(method: str) -> str:
+    """'bf-lsvo' -> 'LS-VO (BF)'; 'geometric' -> 'geometric'."""
+    if method in REFERENCE_LABELS:
+        return REFERENCE_LABELS[method]
+    flow, arch = method.split("-")
+    return f"{ARCH_LABELS[arch]} ({FLOW_LABELS.get(flow, flow)})"
+
+
+def colour(label: str, index: int = 0) -> str:
+    """Colour of a method label: fixed for the known ones, else from a fallback cycle by index."""
+    return COLOURS.get(label, _FALLBACK[index % len(_FALLBACK)])
+
+
+def variant_label(variant: str) -> str:
+    """'d2blur' -> 'd2 + blur'."""
+    return VARIANT_LABELS.get(variant, variant)
+
+
+# --- data layout ----------------------------------------------------------------------------------
+
+
+def raw_dir(dataset: str) -> Path:
+    return DATA / "raw" / dataset
+
+
+def frames_dir(dataset: str) -> Path:
+    return DATA / "frames" / dataset
+
+
+def frame_store(dataset: str, sequence: str) -> Path:
+    return frames_dir(dataset) / f"{sequence}.h5"
+
+
+def variants_dir(dataset: str) -> Path:
+    return DATA / "variants" / dataset
+
+
+def variant_index(dataset: str) -> Path:
+    """The d1/d2/d3 index of every frame store."""
+    return variants_dir(dataset) / "index.json"
+
+
+def blur_dir(dataset: str) -> Path:
+    """The blurred variants' frame stores and their index.json."""
+    return variants_dir(dataset) / "blur"
+
+
+def flow_store(dataset: str, method: str, variant: str) -> Path:
+    return DATA / "flow" / dataset / method / f"{variant}.zarr"
+
+
+FLOWNET_DIR = DATA / "models" / "flownet"
+
+
+def model_dir(dataset: str, run: Run) -> Path:
+    """model.pt and log.csv of one run trained on `dataset`."""
+    return DATA / "models" / dataset / run.name
+
+
+def predictions_dir(dataset: str, run: Run) -> Path:
+    """<seq>_<variant>.txt trajectories of one run on `dataset`'s test sequences."""
+    return DATA / "predictions" / dataset / run.name
+
+
+def references_dir(dataset: str) -> Path:
+    """<reference>/<seq>_<variant>.txt and status.json of the reference methods."""
+    return DATA / "predictions" / dataset / "references"
+
+
+def evaluation_dir(dataset: str) -> Path:
+    return DATA / "evaluation" / dataset
+
+
+def run_evaluation(dataset: str, run: Run, variant: str) -> Path:
+    return evaluation_dir(dataset) / run.name / f"{variant}.json"
+
+
+def reference_evaluation(dataset: str, reference: str, variant: str) -> Path:
+    return evaluation_dir(dataset) / "references" / reference / f"{variant}.json"
+
+
+def report_dir(dataset: str) -> Path:
+    return DATA / "report" / dataset
+
+
+class Scored(NamedTuple):
+    """One set of trajectories the evaluation scores: a run or a reference on one test variant."""
+
+    label: str              # the report column, e.g. 'LS-VO (BF)'
+    seed: int | None        # the run's seed; None for references
+    predictions: Path       # folder of <seq>_<variant>.txt
+    evaluation: Path        # its metric JSON
+    variant: str
+
+
+def scored(dataset: str, flows: Iterable[str], archs: Iterable[str], seeds: Iterable[int]) -> list[Scored]:
+    """Everything the evaluation scores and the report shows, in report order: each run on its test
+    variants, then each reference on every test variant."""
+    rows = [Scored(run.label, run.seed, predictions_dir(dataset, run), run_evaluation(dataset, run, variant), variant)
+            for run in runs(flows, archs, seeds) for variant in run.test_variants]
+    return rows + [Scored(method_label(name), None, references_dir(dataset) / name,
+                          reference_evaluation(dataset, name, variant), variant)
+                   for name in REFERENCES for variant in TEST_VARIANTS]

@@ -1,0 +1,67 @@
+"""A run's files: ``model.pt`` (weights, optimizer, RNG states, history and everything prediction
+needs; written atomically) and ``log.csv`` (one row per epoch, for ``dvc plots``)."""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+from pipeline.errors import InputError
+from pipeline.io import atomic_path, save_torch
+
+CHECKPOINT_FORMAT = "lsvo-checkpoint/1"
+CHECKPOINT_NAME = "model.pt"
+LOG_NAME = "log.csv"
+
+
+def rng_states() -> dict:
+    states = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        states["cuda"] = torch.cuda.get_rng_state_all()
+    return states
+
+
+def set_rng_states(states: dict) -> None:
+    torch.set_rng_state(states["torch"])
+    if "cuda" in states and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["cuda"])
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
+    """torch.save `state` atomically (a crash leaves the previous checkpoint)."""
+    save_torch(path, state)
+
+
+CHECKPOINT_KEYS = (
+    "arch", "input_shape", "output_size", "encoding", "flow_scale", "color_max_norm", "rotation", "model",
+)
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
+    """A training checkpoint (weights_only load); InputError for a missing or non-checkpoint file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: checkpoint not found")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # noqa: BLE001 - torch raises many types for foreign files
+        raise InputError(f"{path}: not a readable torch checkpoint ({type(error).__name__})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"{path}: not an LS-VO training checkpoint (format {CHECKPOINT_FORMAT!r} expected)")
+    missing = [key for key in CHECKPOINT_KEYS if key not in state]
+    if missing:
+        raise InputError(f"{path}: checkpoint lacks {', '.join(missing)}")
+    return state
+
+
+def write_log(path: str | os.PathLike, history: Sequence[dict]) -> None:
+    """Per-epoch rows as CSV (epoch, train_*, val_*, seconds), written atomically."""
+    fields = list(dict.fromkeys(key for row in history for key in row))
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(history)

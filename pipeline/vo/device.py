@@ -1,0 +1,38 @@
+"""Where and in which precision a network runs: CPU threads, CUDA, mixed-precision compute type."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+
+def physical_cores() -> int:
+    """Physical CPU cores (hyper-threads do not speed up convolutions), at least 1."""
+    try:
+        import psutil
+
+        return max(1, psutil.cpu_count(logical=False) or os.cpu_count() or 1)
+    except ImportError:
+        return max(1, os.cpu_count() or 1)
+
+
+def autocast_dtype(device: torch.device) -> torch.dtype | None:
+    """The mixed-precision compute type of `device`: float16 on CUDA (with a grad scaler), bfloat16
+    on a CPU with native bf16 matrix units (AMX or AVX512-BF16: about 2x faster LS-VO training on
+    2 cores), None (float32) elsewhere, where emulated half precision would be slower."""
+    if device.type == "cuda":
+        return torch.float16
+    if device.type == "cpu" and cpu_has_native_bf16():
+        return torch.bfloat16
+    return None
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU advertises AMX-BF16 or AVX512-BF16 (Linux /proc/cpuinfo; False elsewhere)."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags

@@ -1,0 +1,239 @@
+"""Training LS-VO / ST-VO on flow store groups: the configuration, the loop, resume.
+
+A run lives in one folder (`pipeline.vo.checkpoints`). Rerunning with the same configuration
+resumes from the checkpoint; since the data order and the model's randomness derive from the seed
+and the epoch number, an interrupted run ends bit-identical (on CPU) to an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+import torch
+
+from pipeline import geometry
+from pipeline.geometry import Rotation
+from pipeline.io import interactive, retain_freed_memory
+from pipeline.models import Arch, Encoding, build_model, input_channels
+from pipeline.models.losses import FlowLoss, PoseLoss, total_loss
+from pipeline.schedule import learning_rate, set_learning_rate
+from pipeline.vo.checkpoints import (
+    CHECKPOINT_FORMAT, CHECKPOINT_NAME, LOG_NAME, load_checkpoint, rng_states, save_checkpoint, set_rng_states,
+    write_log,
+)
+from pipeline.vo.device import autocast_dtype, physical_cores
+from pipeline.vo.loader import Batch, ChunkLoader, batch_transform, data_identity, open_sources, split_chunks, target_statistics
+
+log = logging.getLogger(__name__)
+
+LOSS_KEYS = ("loss", "pose", "flow")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything that decides the trained weights (plus `epochs`, which a resumed run may extend).
+
+    Every field comes from params.yaml (`stages.train.config`): flow_loss and flow_weight (lambda) are
+    LS-VO's and None for ST-VO.
+    Validation: groups of `val_sequences` (sequence names such as "07"), and/or `val_fraction`
+    of every other group's chunks (chosen by the seed). mirror: left-right mirroring of half the
+    training pairs (`ChunkLoader`), which doubles the data and balances left and right turns.
+    lr_schedule: constant, or cosine (`learning_rate`) per batch over all `epochs`; a cosine run
+    depends on `epochs`, so only then is it part of the digest and a longer run starts afresh.
+    """
+
+    arch: Arch
+    epochs: int
+    batch_size: int
+    lr: float
+    lr_schedule: str
+    seed: int
+    encoding: Encoding
+    flow_scale: float
+    color_max_norm: float
+    rotation: Rotation
+    pose_loss: PoseLoss
+    beta: float
+    flow_loss: FlowLoss | None
+    flow_weight: float | None
+    val_fraction: float
+    buffer_chunks: int
+    amp: bool
+    mirror: bool
+    val_sequences: tuple[str, ...] = ()
+
+    def digest(self, sources: Sequence[tuple[str, str]], data: Sequence[dict] = ()) -> str:
+        """sha256 of the configuration (without `epochs` at a constant rate), of the (store, group) sources and of what
+        identifies their content (`data`: each group's flow method, parameters and source checksum),
+        so that a resume never continues on weights trained from other flow."""
+        fields = dataclasses.asdict(self)
+        if self.lr_schedule == "constant":
+            fields.pop("lr_schedule")  # digests of constant-rate runs stay what they were
+            fields.pop("epochs")
+        fields["val_sequences"] = list(self.val_sequences)
+        text = json.dumps({"config": fields, "sources": [list(s) for s in sources], "data": list(data)},
+                          sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def train(
+    sources: Sequence[tuple[str, str]],
+    out_dir: str | os.PathLike,
+    config: TrainConfig,
+    *,
+    device: str | None = None,
+    num_threads: int | None = None,
+    progress: bool | None = None,
+    resume: bool = True,
+    checkpoint_seconds: float = 60.0,
+) -> list[dict]:
+    """Train on the (store, group) `sources`; writes out_dir/model.pt and out_dir/log.csv.
+
+    device: None picks CUDA when present, else CPU; config.amp trains in mixed precision where the
+    device computes in half precision natively (`autocast_dtype`).
+    num_threads: torch CPU threads, default all physical cores. progress: None shows a bar only
+    on a terminal outside CI. resume: continue from out_dir/model.pt when it was written with the
+    same configuration (`TrainConfig.digest`); a different configuration starts afresh.
+    checkpoint_seconds: after an epoch, the checkpoint is written when this long has passed since
+    the last write (and always after the last epoch): a crash loses at most that much work, and
+    short epochs do not each write hundreds of MB (fc1's weights and their Adam moments).
+    Returns the per-epoch log rows (also in log.csv).
+    """
+    torch.set_num_threads(num_threads or physical_cores())
+    retain_freed_memory()
+    device_ = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    amp = autocast_dtype(device_) if config.amp else None
+    groups = open_sources(sources)
+    names = [group for _, group in sources]
+    train_chunks, val_chunks = split_chunks(groups, names, config.val_sequences, config.val_fraction, config.seed)
+    height, width = groups[0].shape[2:]
+    input_shape = [input_channels(config.encoding), height, width]
+    output_size = geometry.TARGET_SIZE[config.rotation]
+    transform = batch_transform(config.encoding, config.flow_scale, config.rotation, config.color_max_norm)
+    loader = ChunkLoader(groups, train_chunks, config.batch_size, transform, shuffle=True, seed=config.seed,
+                         buffer_chunks=config.buffer_chunks, mirror=config.mirror)
+    val_loader = ChunkLoader(groups, val_chunks, config.batch_size, transform) if val_chunks else None
+
+    torch.manual_seed(config.seed)
+    model = build_model(config.arch, (height, width), input_shape[0], output_size)
+    mean, scale = target_statistics(groups, train_chunks, config.rotation)
+    model.pose.set_target_statistics(torch.from_numpy(mean), torch.from_numpy(scale))
+    model = model.to(device_, memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
+    scaler = torch.amp.GradScaler(device_.type, enabled=amp == torch.float16)
+    losses = dict(pose_kind=config.pose_loss, beta=config.beta, flow_kind=config.flow_loss,
+                  flow_weight=config.flow_weight)
+
+    out_dir = Path(out_dir)
+    path = out_dir / CHECKPOINT_NAME
+    digest = config.digest(sources, data_identity(groups))
+    history: list[dict] = []
+    if resume and path.exists():
+        state = load_checkpoint(path)
+        if state["config_hash"] == digest:
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            scaler.load_state_dict(state["scaler"])
+            set_rng_states(state["rng"])
+            history = list(state["history"])
+            log.info("%s: resuming after epoch %d", path, state["epoch"])
+        else:
+            log.warning("%s: written with another configuration; training afresh", path)
+    show = interactive() if progress is None else progress
+    learning_rate(config.lr, config.lr_schedule, 0, 1)  # an unknown schedule fails before any work
+    saved = time.perf_counter()
+    for epoch in range(len(history), config.epochs):
+        began = time.perf_counter()
+        model.train()
+        label = f"epoch {epoch + 1}/{config.epochs}"
+        first_step = epoch * len(loader)
+        rates = (learning_rate(config.lr, config.lr_schedule, first_step + k, config.epochs * len(loader))
+                 for k in range(len(loader)))
+        train_losses = _run_epoch(model, loader.epoch(epoch), len(loader), losses, device_, amp, label, show,
+                                  optimizer=optimizer, scaler=scaler, rates=rates)
+        row = {"epoch": epoch + 1, **{f"train_{k}": v for k, v in train_losses.items()}}
+        if val_loader is not None:
+            model.eval()
+            with torch.inference_mode():
+                val_losses = _run_epoch(model, val_loader.epoch(), len(val_loader), losses, device_, amp,
+                                        f"{label} val", show)
+            row.update({f"val_{k}": v for k, v in val_losses.items()})
+        row["seconds"] = round(time.perf_counter() - began, 3)
+        history.append(row)
+        log.info("%s: %s", label, ", ".join(f"{k} {v:.6g}" for k, v in row.items() if k != "epoch"))
+        if epoch + 1 == config.epochs or time.perf_counter() - saved >= checkpoint_seconds:
+            save_checkpoint(path, {
+                "format": CHECKPOINT_FORMAT, "arch": config.arch, "input_shape": input_shape,
+                "output_size": output_size, "encoding": config.encoding, "flow_scale": config.flow_scale,
+                "color_max_norm": config.color_max_norm,
+                "rotation": config.rotation, "config": dataclasses.asdict(config), "config_hash": digest,
+                "sources": [list(s) for s in sources], "epoch": epoch + 1, "history": history,
+                "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
+                "rng": rng_states(),
+            })
+            saved = time.perf_counter()
+        write_log(out_dir / LOG_NAME, history)
+    if not (out_dir / LOG_NAME).exists() and history:
+        write_log(out_dir / LOG_NAME, history)
+    return history
+
+
+def _run_epoch(
+    model: torch.nn.Module,
+    batches: Iterator[Batch],
+    total: int,
+    losses: dict,
+    device: torch.device,
+    amp: torch.dtype | None,
+    label: str,
+    show: bool,
+    optimizer: torch.optim.Optimizer | None = None,
+    scaler: torch.amp.GradScaler | None = None,
+    rates: Iterator[float] | None = None,
+) -> dict[str, float]:
+    """One pass; trains when given an optimizer, at the learning rate `rates` yields for each batch
+    (None: the optimizer's own). Returns the sample-weighted mean of each loss."""
+    sums = dict.fromkeys(LOSS_KEYS, 0.0)
+    seen = 0
+    with _progress_bar(show, label, total) as advance:
+        for x, y in batches:
+            x = x.to(device, non_blocking=True, memory_format=torch.channels_last)
+            y = y.to(device, non_blocking=True)
+            with torch.autocast(device.type, dtype=amp, enabled=amp is not None):
+                pose, recon = model(x)
+            terms = total_loss(pose, y, recon, x, **losses)
+            if optimizer is not None:
+                if rates is not None:
+                    set_learning_rate(optimizer, next(rates))
+                optimizer.zero_grad(set_to_none=True)
+                scaler.scale(terms["loss"]).backward()
+                scaler.step(optimizer)
+                scaler.update()
+            seen += len(x)
+            for key in LOSS_KEYS:
+                sums[key] += float(terms[key].detach()) * len(x)
+            advance(" ".join(f"{k} {sums[k] / seen:.4g}" for k in LOSS_KEYS))
+    return {k: v / max(seen, 1) for k, v in sums.items()}
+
+
+@contextlib.contextmanager
+def _progress_bar(show: bool, label: str, total: int) -> Iterator[Callable[[str], None]]:
+    """Yields advance(text): one step of a rich progress bar with `text` beside it, or a no-op."""
+    if not show:
+        yield lambda text: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+               TextColumn("{task.fields[losses]}"))
+    with Progress(*columns) as bar:
+        task = bar.add_task(label, total=total, losses="")
+        yield lambda text: bar.update(task, advance=1, losses=text)
