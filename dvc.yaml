@@ -1,9 +1,20 @@
 # The paper's pipeline for the active `dataset` (params.yaml). Every stage is a thin `lsvo` command.
-# A stage's deps are its data, its stage module and the library code it runs; its params are every
-# section it reads, and `profile` wherever one of those sections holds a {quick: .., paper: ..} value
-# (tests/test_dvc_graph.py checks both). The matrices read train.flows / train.archs / train.seeds
-# and flow.methods; the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py).
+# A stage's deps are its data, its stage module and the library code it runs. Its params are read from
+# data/params.resolved.yaml, which the `params` stage writes from params.yaml: every value validated and
+# resolved for the active profile, so that switching `profile` (or editing a value of the other profile)
+# reruns exactly the stages whose resolved settings change. The matrices read train.flows, train.archs,
+# train.seeds and flow.methods; the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py).
 stages:
+  params:
+    cmd: lsvo params
+    deps:
+      - params.yaml
+      - pipeline/config.py
+      - pipeline/errors.py
+    outs:
+      - data/params.resolved.yaml:
+          cache: false
+
   data:
     cmd: lsvo data
     deps:
@@ -16,10 +27,10 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - profile
-      - dataset
-      - datasets.${dataset}
-      - synth
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}
+          - synth
     outs:
       - data/raw/${dataset}:
           cache: false
@@ -38,8 +49,9 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - datasets.${dataset}
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}
     outs:
       - data/frames/${dataset}
 
@@ -55,9 +67,10 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - datasets.${dataset}
-      - variants
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}
+          - variants
     outs:
       - data/variants/${dataset}/index.json
 
@@ -77,9 +90,10 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - datasets.${dataset}
-      - blur
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}
+          - blur
     outs:
       - data/variants/${dataset}/blur
 
@@ -99,10 +113,10 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - profile
-      - datasets.synthetic.train
-      - flownet
-      - flow.flownet.checkpoint
+      - data/params.resolved.yaml:
+          - datasets.synthetic.train
+          - flownet
+          - flow.flownet.checkpoint
     outs:
       - data/models/flownet/flownet.pt:
           persist: true
@@ -127,11 +141,12 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - datasets.${dataset}
-      - flow.chunk
-      - flow.dtype
-      - flow.${item.method}
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}
+          - flow.chunk
+          - flow.dtype
+          - flow.${item.method}
     outs:
       - data/flow/${dataset}/${item.method}/${item.variant}.zarr:
           persist: true
@@ -154,11 +169,12 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - datasets.${dataset}
-      - flow.chunk
-      - flow.dtype
-      - flow.${item.method}
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}
+          - flow.chunk
+          - flow.dtype
+          - flow.${item.method}
     outs:
       - data/flow/${dataset}/${item.method}/d2blur.zarr:
           persist: true
@@ -182,12 +198,12 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - profile
-      - dataset
-      - datasets.${dataset}
-      - flow.chunk
-      - flow.dtype
-      - flow.flownet
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}
+          - flow.chunk
+          - flow.dtype
+          - flow.flownet
     outs:
       - data/flow/${dataset}/flownet/${item.variant}.zarr:
           persist: true
@@ -209,12 +225,12 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - profile
-      - dataset
-      - datasets.${dataset}
-      - flow.chunk
-      - flow.dtype
-      - flow.flownet
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}
+          - flow.chunk
+          - flow.dtype
+          - flow.flownet
     outs:
       - data/flow/${dataset}/flownet/d2blur.zarr:
           persist: true
@@ -240,18 +256,18 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - profile
-      - train_dataset
-      - datasets.${train_dataset}.train
-      - train.encoding
-      - train.flow_scale
-      - train.color_max_norm
-      - train.rotation
-      - train.val_fraction
-      - train.buffer_chunks
-      - train.amp
-      - train.mirror
-      - train.${item.arch}
+      - data/params.resolved.yaml:
+          - train_dataset
+          - datasets.${train_dataset}.train
+          - train.encoding
+          - train.flow_scale
+          - train.color_max_norm
+          - train.rotation
+          - train.val_fraction
+          - train.buffer_chunks
+          - train.amp
+          - train.mirror
+          - train.${item.arch}
     outs:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt:
           persist: true
@@ -284,18 +300,18 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - profile
-      - train_dataset
-      - datasets.${train_dataset}.train
-      - train.encoding
-      - train.flow_scale
-      - train.color_max_norm
-      - train.rotation
-      - train.val_fraction
-      - train.buffer_chunks
-      - train.amp
-      - train.mirror
-      - train.${item.arch}
+      - data/params.resolved.yaml:
+          - train_dataset
+          - datasets.${train_dataset}.train
+          - train.encoding
+          - train.flow_scale
+          - train.color_max_norm
+          - train.rotation
+          - train.val_fraction
+          - train.buffer_chunks
+          - train.amp
+          - train.mirror
+          - train.${item.arch}
     outs:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt:
           persist: true
@@ -329,9 +345,10 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - train_dataset
-      - datasets.${dataset}.test
+      - data/params.resolved.yaml:
+          - dataset
+          - train_dataset
+          - datasets.${dataset}.test
     outs:
       - data/predictions/${dataset}/${item.flow}-${item.arch}-d1-s${item.seed}
 
@@ -359,9 +376,10 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - train_dataset
-      - datasets.${dataset}.test
+      - data/params.resolved.yaml:
+          - dataset
+          - train_dataset
+          - datasets.${dataset}.test
     outs:
       - data/predictions/${dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}
 
@@ -384,12 +402,13 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - train_dataset
-      - datasets.${dataset}
-      - datasets.${train_dataset}.train
-      - blur
-      - baseline
+      - data/params.resolved.yaml:
+          - dataset
+          - train_dataset
+          - datasets.${dataset}
+          - datasets.${train_dataset}.train
+          - blur
+          - baseline
     outs:
       - data/predictions/${dataset}/references
 
@@ -414,12 +433,13 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - dataset
-      - datasets.${dataset}.test
-      - evaluate
-      - train.flows
-      - train.archs
-      - train.seeds
+      - data/params.resolved.yaml:
+          - dataset
+          - datasets.${dataset}.test
+          - evaluate
+          - train.flows
+          - train.archs
+          - train.seeds
     outs:
       - data/evaluation/${dataset}
 
@@ -442,12 +462,13 @@ stages:
       - pipeline/io.py
       - pipeline/errors.py
     params:
-      - profile
-      - dataset
-      - datasets.${dataset}.test
-      - train.flows
-      - train.archs
-      - train.seeds
+      - data/params.resolved.yaml:
+          - profile
+          - dataset
+          - datasets.${dataset}.test
+          - train.flows
+          - train.archs
+          - train.seeds
     outs:
       - data/report/${dataset}/report.html
       - data/report/${dataset}/report.md

@@ -43,7 +43,7 @@ def cases() -> dict:
     checkpoint exists."""
     from pipeline.config import Params
 
-    flownet = dict(Params.load(ROOT / "params.yaml").section("flow")["flownet"])
+    flownet = Params.load(ROOT / "params.yaml").flow.method_params("flownet")
     checkpoint = ROOT / flownet.pop("checkpoint")
     flownet.pop("batch_size", None)  # the benchmark sets its own
     if not checkpoint.is_file():

@@ -10,6 +10,14 @@ import typer
 from lsvo_cli.base import PARAMS, app, command, evaluate_app, flow_app, flownet_app, load
 
 
+@command(app, "params")
+def params_stage(params: Path = PARAMS) -> None:
+    """Stage: params.yaml validated and resolved for its profile -> data/params.resolved.yaml (what DVC compares)."""
+    from stages import params as resolve
+
+    resolve.run(load(params))
+
+
 @command(app, "data")
 def data_stage(params: Path = PARAMS) -> None:
     """Stage: get the raw sequences of the active dataset into data/raw/<dataset>.

@@ -290,6 +290,10 @@ def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
         name = getattr(params, key)
         if name not in params.datasets:
             raise InputError(f"{path}: {key}: unknown dataset {name!r}{_suggest(name, params.datasets)}")
+    stored = set(params.flow.methods) | {"flownet"}
+    for flow in params.train.flows:
+        if flow not in stored:
+            raise InputError(f"{path}: train.flows: {flow!r} has no flow stores: add it to flow.methods too")
     for name, spec in params.datasets.items():
         unknown = sorted(set(spec.train + spec.test) - set(spec.sequences))
         if unknown:

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from lsvo_cli import app
 
 runner = CliRunner()
-STAGE_COMMANDS = [["data"], ["prepare"], ["variants"], ["blur"], ["flow", "compute"], ["flownet", "pretrain"],
+STAGE_COMMANDS = [["params"], ["data"], ["prepare"], ["variants"], ["blur"], ["flow", "compute"], ["flownet", "pretrain"],
                   ["train"], ["predict"], ["baseline"], ["evaluate", "run"], ["report"]]
 
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import yaml
 
-from pipeline.config import Params, resolve
+from pipeline.config import Params, has_profile_values, resolve
 from pipeline.errors import InputError
 from pipeline.io import atomic_path
 
@@ -26,26 +27,69 @@ def test_project_params_load_for_every_profile_and_dataset(tmp_path):
         path.write_text(text.replace("profile: quick ", f"profile: {profile} "))
         params = Params.load(path)
         assert params.profile == profile
-        for name in params.raw["datasets"]:
-            spec = params.dataset(name)
+        for spec in params.datasets.values():
             assert set(spec.train) | set(spec.test) <= set(spec.sequences)
-        assert isinstance(params.section("train")["lsvo"]["epochs"], int)
-    kitti = Params.load(ROOT / "params.yaml").dataset("kitti")
+        assert isinstance(params.train.lsvo.epochs, int) and isinstance(params.train.lsvo.beta, float)
+    params = Params.load(ROOT / "params.yaml")
+    assert (params.train.lsvo.epochs, Params.load(tmp_path / "paper.yaml").train.lsvo.epochs) == (3, 100)
+    kitti = params.spec("kitti")
     assert kitti.train == [f"{i:02d}" for i in range(8)] and kitti.test == ["08", "09", "10"]
-    malaga = Params.load(ROOT / "params.yaml").dataset("malaga")
-    assert malaga.test == ["02", "03", "09"] and (malaga.width, malaga.height) == (224, 170)
+    malaga = params.spec("malaga")
+    assert malaga.test == ["02", "03", "09"] and (malaga.width, malaga.height) == (224, 170) and malaga.name == "malaga"
+    assert params.flow.method_params("bf") == {"preset": "pipeline", "batch_size": 32}
 
 
-def test_bad_params(tmp_path):
+def with_value(tmp_path: Path, dotted: str, value) -> Path:
+    """A copy of the project's params.yaml with one key set (or removed, for value ...)."""
+    data = yaml.safe_load((ROOT / "params.yaml").read_text())
+    *parents, key = dotted.split(".")
+    node = data
+    for part in parents:
+        node = node[part]
+    if value is ...:
+        del node[key]
+    else:
+        node[key] = value
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize("dotted, value, message", [
+    ("train.lsvo.beta", "abc", "train.lsvo.beta: expected a number, got 'abc'"),
+    ("train.stvo.epochs", 2.5, "train.stvo.epochs: expected an integer, got 2.5"),
+    ("train.mirror", "yes", "train.mirror: expected true or false, got 'yes'"),
+    ("train.lsvo.lr_schedule", "cosin", "train.lsvo.lr_schedule: expected one of constant, cosine, got 'cosin' (did you mean 'cosine'?)"),
+    ("flow.bf.preset", "paper", "flow.bf.preset: expected one of pipeline, opencv, got 'paper'"),
+    ("train.seeds", 0, "train.seeds: expected a list, got 0"),
+    ("train.flows", ["bf", "raft"], "train.flows[1]: expected one of bf, dis, farneback, flownet, got 'raft'"),
+    ("flow.flownet.size", [64], "flow.flownet.size: expected a list of 2 values, got [64]"),
+    ("train.lsvo.bta", 20, "train.lsvo.bta: unknown key (did you mean 'beta'?)"),
+    ("train.lsvo.beta", ..., "train.lsvo.beta: missing"),
+    ("dataset", "kiti", "dataset: unknown dataset 'kiti' (did you mean 'kitti'?)"),
+    ("profile", "fast", "profile: expected one of quick, paper, got 'fast'"),
+    ("train.lsvo.epochs", {"quick": 3}, "no 'paper' value in {'quick': 3}"),
+    ("datasets.kitti.test", ["08", "11"], "datasets.kitti: train/test sequences 11 not in its sequences"),
+])
+def test_bad_values_are_one_line_errors_naming_the_key(tmp_path, dotted, value, message):
+    path = with_value(tmp_path, dotted, value)
+    with pytest.raises(InputError) as error:
+        Params.load(path)
+    assert str(error.value) == f"{path}: {message}"
+
+
+def test_bad_params_files(tmp_path):
     with pytest.raises(InputError, match="params file not found"):
         Params.load(tmp_path / "none.yaml")
     path = tmp_path / "p.yaml"
-    path.write_text("profile: fast\n")
-    with pytest.raises(InputError, match="unknown profile 'fast'"):
+    path.write_text("profile: [quick\n")
+    with pytest.raises(InputError, match="not valid YAML"):
         Params.load(path)
-    path.write_text("dataset: nope\ndatasets: {a: {}}\n")
-    with pytest.raises(InputError, match="unknown dataset 'nope'"):
-        Params.load(path).dataset()
+
+
+def test_profile_values_mark_stages_that_depend_on_profile():
+    assert has_profile_values({"a": 1, "b": [{"quick": 1, "paper": 2}]})
+    assert not has_profile_values({"a": 1, "b": [2, {"c": "quick"}]})
 
 
 def test_atomic_path_keeps_nothing_on_error(tmp_path):

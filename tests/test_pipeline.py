@@ -37,8 +37,10 @@ TINY = {
     "flownet.steps": 3,
     "flownet.driving_pairs": 24,
     "flownet.size": [64, 128],
-    "train.stvo.epochs": 2,  # two, so that a run killed after its first epoch has one to resume
-    "train.lsvo.epochs": 1,
+    # two, so that a run killed after its first epoch has one to resume; the same in both profiles, so that
+    # switching profile leaves ST-VO's trainings cached and reruns LS-VO's (test_profile_...)
+    "train.stvo.epochs": {"quick": 2, "paper": 2},
+    "train.lsvo.epochs": {"quick": 1, "paper": 2},
     "train.checkpoint_seconds": 0,  # a checkpoint every epoch: the kill drill resumes from epoch 1
 }
 
@@ -115,7 +117,7 @@ def project(tmp_path_factory, request) -> Iterator[Path]:
     failed = request.session.testsfailed
     ran = repro(project)
     assert {"data", "prepare", "variants", "blur", "flownet_pretrain", "baseline", "evaluate", "report"} <= set(ran)
-    assert len(ran) == 32
+    assert len(ran) == 33
     yield project
     if request.session.testsfailed == failed:
         shutil.rmtree(project, ignore_errors=True)
@@ -127,10 +129,10 @@ def test_pipeline_outputs(project):
     html = (report / "report.html").read_text()
     assert "LS-VO (BF)" in html and "<img" in html and "http" not in re.sub(r"<a [^>]*>", "", html).split("<body")[0]
     assert set(metrics) <= {"d1", "d2", "d2 + blur"}
-    for run in ("bf-lsvo-d1", "flownet-stvo-d1"):
+    for run in ("bf-lsvo-d1-s0", "flownet-stvo-d1-s0"):
         poses = (project / f"data/predictions/synthetic/{run}/02_d1.txt").read_text().splitlines()
         assert len(poses) == 60 and all(len(p.split()) == 12 for p in poses)
-    d2 = (project / "data/predictions/synthetic/bf-lsvo-d1d3/02_d2blur.txt").read_text().splitlines()
+    d2 = (project / "data/predictions/synthetic/bf-lsvo-d1d3-s0/02_d2blur.txt").read_text().splitlines()
     assert len(d2) == 30
 
 
@@ -138,13 +140,65 @@ def test_second_repro_does_nothing(project):
     assert repro(project) == []
 
 
+def status(project: Path) -> set[str]:
+    """The stages `dvc status` lists as changed, after the `params` stage has resolved params.yaml."""
+    repro(project, "params")
+    result = subprocess.run([sys.executable, "-m", "dvc", "status", "--json"], cwd=project, env=tool_env(),
+                            capture_output=True, text=True, check=True)
+    return set(json.loads(result.stdout))
+
+
+def edited(path: Path, change) -> Iterator[None]:
+    """`path` changed by `change(text) -> text` for the duration of a with block, then restored."""
+    original = path.read_text()
+    path.write_text(change(original))
+    try:
+        yield
+    finally:
+        path.write_text(original)
+
+
+def test_dvc_status_lists_exactly_the_stages_a_change_affects(project):
+    """Switching the profile, a BF parameter, one network's learning rate, the Brox code, the report code:
+    each marks exactly the stages that read what changed (downstream stages follow once those rerun)."""
+    from contextlib import contextmanager
+
+    change = contextmanager(edited)
+    params = project / "params.yaml"
+
+    def set_value(dotted: str, value):
+        def apply(text: str) -> str:
+            data = yaml.safe_load(text)
+            set_param(data, dotted, value)
+            return yaml.safe_dump(data, sort_keys=False)
+        return apply
+
+    flownet = {"flownet_pretrain", "flow_flownet@d1", "flow_flownet@d2", "flow_flownet@d3", "flow_flownet_blur"}
+    lsvo_trainings = {f"{stage}@{flow}-lsvo-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")}
+    bf_flow = {"flow@bf-d1", "flow@bf-d2", "flow@bf-d3", "flow_blur@bf"}
+    with change(params, set_value("profile", "paper")):
+        # FlowNet's width, rate and sizes and LS-VO's epochs differ between the tiny profiles; ST-VO's
+        # epochs and the render do not
+        assert status(project) == flownet | lsvo_trainings
+    with change(params, set_value("flow.bf.batch_size", 16)):
+        assert status(project) == bf_flow
+    with change(params, set_value("train.lsvo.lr", 0.0005)):
+        assert status(project) == lsvo_trainings
+    assert status(project) == set()
+    with change(project / "pipeline/flow/brox.py", lambda text: text + "\n# edited\n"):
+        assert status(project) == bf_flow | flownet
+    with change(project / "pipeline/evaluation/report.py", lambda text: text + "\n# edited\n"):
+        assert status(project) == {"report"}
+    assert status(project) == set()
+
+
 def test_blur_radius_reruns_only_the_blurred_branch(project):
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["blur"]["radius"] = 5
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     ran = set(repro(project))
-    assert ran == {"blur", "flow_blur@bf", "flow_flownet_blur", "baseline",
-                   *(f"predict_d1d3@{f}-{a}" for f in ("bf", "flownet") for a in ("stvo", "lsvo")),
+    assert ran == {"params", "blur", "flow_blur@bf", "flow_flownet_blur", "baseline",
+                   *(f"predict_d1d3@{f}-{a}-0" for f in ("bf", "flownet") for a in ("stvo", "lsvo")),
                    "evaluate", "report"}
 
 
@@ -153,9 +207,9 @@ def test_learning_rate_reruns_only_that_network(project):
     params["train"]["lsvo"]["lr"] = 0.0005
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     ran = set(repro(project))
-    runs = {f"{stage}@{flow}-lsvo" for stage in ("train_d1", "train_d1d3", "predict_d1", "predict_d1d3")
+    runs = {f"{stage}@{flow}-lsvo-0" for stage in ("train_d1", "train_d1d3", "predict_d1", "predict_d1d3")
             for flow in ("bf", "flownet")}
-    assert ran == runs | {"evaluate", "report"}
+    assert ran == runs | {"params", "evaluate", "report"}
 
 
 def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
@@ -183,7 +237,7 @@ def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
     saved = chunk.read_bytes()
     chunk.unlink()
     try:
-        result = lsvo(project, "predict", "--run", "bf-stvo-d1")
+        result = lsvo(project, "predict", "--run", "bf-stvo-d1-s0")
     finally:
         chunk.write_bytes(saved)
     assert result.returncode != 0 and "02_d1/flow" in result.stderr and "missing" in result.stderr
@@ -199,10 +253,10 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     chunks = other / "data/flow/synthetic/bf/d1.zarr/00_d1/flow/c"
     kill_repro_when(other, lambda: chunks.is_dir() and any(f.is_file() for f in chunks.rglob("*")))
     assert "flow@bf-d1" not in (lock.read_text() if lock.is_file() else "")  # killed inside the stage
-    epochs = other / "data/models/synthetic/bf-stvo-d1/log.csv"
+    epochs = other / "data/models/synthetic/bf-stvo-d1-s0/log.csv"
     kill_repro_when(other, epochs.is_file)
     assert len(epochs.read_text().splitlines()) == 2  # header and epoch 1 of 2: killed inside epoch 2
-    assert "train_d1@bf-stvo" not in lock.read_text()
+    assert "train_d1@bf-stvo-0" not in lock.read_text()
     repro(other)
     ours, theirs = outputs(other), outputs(project)
     # FlowNet inference has been seen to round a few flow values differently between two runs from

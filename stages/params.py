@@ -1,0 +1,37 @@
+"""Stage `params`: params.yaml validated and resolved for its profile -> data/params.resolved.yaml.
+
+Every other stage lists its settings from this file, so DVC compares resolved values: switching
+`profile` reruns exactly the stages whose settings differ between the profiles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+from pipeline.config import Params
+from pipeline.io import atomic_path
+from stages.common import log
+
+RESOLVED = Path("data/params.resolved.yaml")
+
+
+def resolved(params: Params) -> dict:
+    """The typed params as plain YAML values (tuples as lists)."""
+    def plain(value):
+        if isinstance(value, dict):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [plain(v) for v in value]
+        return value
+
+    return plain(dataclasses.asdict(params))
+
+
+def run(params: Params) -> None:
+    with atomic_path(RESOLVED) as tmp:
+        # JSON is YAML whose strings are always quoted: sequence names such as 08 stay strings for DVC's parser.
+        tmp.write_text("# Written by `lsvo params` from params.yaml: edit params.yaml, not this file.\n"
+                       + json.dumps(resolved(params), indent=1) + "\n")
+    log.info("params: %s profile, dataset %s -> %s", params.profile, params.dataset, RESOLVED)
