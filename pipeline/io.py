@@ -1,6 +1,7 @@
-"""Atomic output: write to a temporary name beside the target, rename when complete.
+"""Output and process helpers every layer shares: atomic output, per-core maps, progress bars.
 
-A crash or Ctrl-C leaves either the previous file or nothing, never a half-written output.
+Atomic output writes to a temporary name beside the target and renames it when complete: a crash
+or Ctrl-C leaves either the previous file or nothing, never a half-written output.
 """
 
 from __future__ import annotations
@@ -101,3 +102,19 @@ def map_per_core(function: Callable[[T], R], items: Sequence[T]) -> list[R]:
         return [function(item) for item in items]
     with ThreadPoolExecutor(min(len(items), os.cpu_count() or 1)) as pool:
         return list(pool.map(function, items))
+
+
+@contextlib.contextmanager
+def progress_bar(show: bool, label: str, total: int) -> Iterator[Callable[..., None]]:
+    """Yields advance(n=1, text=""): n steps of a rich progress bar with `text` (e.g. running losses)
+    beside it, or a no-op when not `show`. rich is the project's one progress-bar library."""
+    if not show:
+        yield lambda n=1, text="": None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+               TextColumn("{task.fields[losses]}"))
+    with Progress(*columns) as bar:
+        task = bar.add_task(label, total=total, losses="")
+        yield lambda n=1, text="": bar.update(task, advance=n, losses=text)

@@ -13,6 +13,7 @@ from contextlib import contextmanager
 from pipeline import experiments
 from pipeline.config import Dataset
 from pipeline.io import interactive
+from pipeline.io import progress_bar as io_progress_bar
 
 log = logging.getLogger("lsvo")
 
@@ -37,16 +38,11 @@ def setup_logging(verbose: bool = False) -> None:
 
 @contextmanager
 def progress_bar(total: int, description: str) -> Iterator:
-    """A rich progress bar advancing by the callable it yields; silent when quiet()."""
+    """`pipeline.io.progress_bar`'s advance(n=1); when quiet(), one log line instead of a bar."""
     if quiet():
         log.info("%s: %d items", description, total)
-        yield lambda n=1: None
-        return
-    from rich.progress import Progress
-
-    with Progress(transient=False) as bar:
-        task = bar.add_task(description, total=total)
-        yield lambda n=1: bar.advance(task, n)
+    with io_progress_bar(not quiet(), description, total) as advance:
+        yield advance
 
 
 @contextmanager

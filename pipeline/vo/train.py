@@ -7,21 +7,20 @@ and the epoch number, an interrupted run ends bit-identical (on CPU) to an unint
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
 import logging
 import os
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import torch
 
 from pipeline import geometry
 from pipeline.geometry import Rotation
-from pipeline.io import interactive, retain_freed_memory
+from pipeline.io import interactive, progress_bar, retain_freed_memory
 from pipeline.models import Arch, Encoding, build_model, input_channels
 from pipeline.models.losses import FlowLoss, PoseLoss, total_loss
 from pipeline.schedule import learning_rate, set_learning_rate
@@ -203,7 +202,7 @@ def _run_epoch(
     (None: the optimizer's own). Returns the sample-weighted mean of each loss."""
     sums = dict.fromkeys(LOSS_KEYS, 0.0)
     seen = 0
-    with _progress_bar(show, label, total) as advance:
+    with progress_bar(show, label, total) as advance:
         for x, y in batches:
             x = x.to(device, non_blocking=True, memory_format=torch.channels_last)
             y = y.to(device, non_blocking=True)
@@ -220,20 +219,5 @@ def _run_epoch(
             seen += len(x)
             for key in LOSS_KEYS:
                 sums[key] += float(terms[key].detach()) * len(x)
-            advance(" ".join(f"{k} {sums[k] / seen:.4g}" for k in LOSS_KEYS))
+            advance(text=" ".join(f"{k} {sums[k] / seen:.4g}" for k in LOSS_KEYS))
     return {k: v / max(seen, 1) for k, v in sums.items()}
-
-
-@contextlib.contextmanager
-def _progress_bar(show: bool, label: str, total: int) -> Iterator[Callable[[str], None]]:
-    """Yields advance(text): one step of a rich progress bar with `text` beside it, or a no-op."""
-    if not show:
-        yield lambda text: None
-        return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-               TextColumn("{task.fields[losses]}"))
-    with Progress(*columns) as bar:
-        task = bar.add_task(label, total=total, losses="")
-        yield lambda text: bar.update(task, advance=1, losses=text)

@@ -17,11 +17,10 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
-from pipeline.io import interactive, retain_freed_memory
+from pipeline.io import interactive, progress_bar, retain_freed_memory
 from pipeline.schedule import learning_rate, set_learning_rate
 
 from . import default_device, infer_flow
@@ -206,7 +205,7 @@ def pretrain(
 
     model.train()
     show = interactive() if progress is None else progress
-    with tqdm(total=steps, initial=min(step, steps), disable=not show, desc=f"pretrain FlowNet{variant}") as bar:
+    with progress_bar(show, f"pretrain FlowNet{variant}", steps - min(step, steps)) as advance:
         while step < steps:
             x, target, valid = _batch(
                 rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_fraction, device
@@ -218,8 +217,7 @@ def pretrain(
             optimizer.step()
             step += 1
             losses.append(loss.item())
-            bar.update(1)
-            bar.set_postfix(loss=f"{losses[-1]:.1f}")
+            advance(text=f"loss {losses[-1]:.1f}")
             if step % checkpoint_every == 0 or step == steps:
                 save_state()
 
