@@ -1,5 +1,6 @@
 # Two commands on a fresh machine: `make run` (whole pipeline on the built-in synthetic dataset)
-# and `make test`. Torch is pinned to the CPU wheel first; an unpinned torch pulls a CUDA build.
+# and `make test`. requirements.lock pins every dependency, and TORCH the CPU wheel (an unpinned
+# torch pulls a CUDA build).
 VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
@@ -9,15 +10,43 @@ export DVC_NO_ANALYTICS := 1
 # processes would compile numpy, zarr, dask, numba, typer... from source again (about 1 s a stage).
 unexport PYTHONDONTWRITEBYTECODE
 
-.PHONY: install run test bench clean
+.PHONY: install lock run test bench clean
 
-# pip takes the CPU torch wheel from this machine's disk; uv then installs the rest in seconds (pip
-# needs about a minute), and pip does it where uv cannot reach the index.
-$(VENV)/.installed: pyproject.toml
+# requirements.lock pins every dependency of the project and of its dev extra, with hashes (make
+# lock). Torch is not in it (nor triton, nvidia-*, cuda-*: only its CUDA build needs them): pip takes
+# $(TORCH) after the lock, the CPU wheel from this machine's disk (uv does not look there), with its
+# own dependencies already satisfied by the lock. uv installs the lock in seconds (pip needs about two
+# minutes), and pip does it where uv cannot reach the index. --no-deps: the lock, nothing resolved.
+$(VENV)/.installed: requirements.lock pyproject.toml
 	python3 -m venv $(VENV)
-	$(PY) -m pip install -q "$(TORCH)" "$(UV)"
-	$(VENV)/bin/uv pip install -q --python $(PY) -e ".[dev]" || $(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q "$(UV)" || true
+	$(VENV)/bin/uv pip install -q --python $(PY) --require-hashes --no-deps -r requirements.lock \
+	  || $(PY) -m pip install -q --require-hashes --no-deps -r requirements.lock
+	$(PY) -m pip install -q "$(TORCH)"
+	$(VENV)/bin/uv pip install -q --python $(PY) --no-deps --no-build-isolation -e . \
+	  || $(PY) -m pip install -q --no-deps --no-build-isolation -e .
+	$(PY) -m pip check || { echo "error: requirements.lock does not cover pyproject.toml: run make lock" >&2; exit 1; }
 	touch $@
+
+# Refreshes requirements.lock from pyproject.toml (dependencies and the dev extra) for CPython 3.11,
+# with hashes, keeping the current pins where they still fit (LOCK_FLAGS=--upgrade: newest releases).
+# Resolved against $(TORCH) for torch's own dependencies, then torch, triton, nvidia-* and cuda-* are
+# dropped. It needs uv and the index; commit the lock with the pyproject.toml change.
+LOCK_FLAGS ?=
+lock:
+	test -x $(VENV)/bin/uv || { python3 -m venv $(VENV) && $(PY) -m pip install -q "$(UV)"; }
+	echo "$(TORCH)" > $(VENV)/lock-constraints.txt
+	if [ -f requirements.lock ]; then cp requirements.lock $(VENV)/requirements.lock.new; else rm -f $(VENV)/requirements.lock.new; fi
+	$(VENV)/bin/uv pip compile -q pyproject.toml --extra dev -c $(VENV)/lock-constraints.txt \
+	  --python-version 3.11 --generate-hashes --custom-compile-command "make lock" $(LOCK_FLAGS) \
+	  -o $(VENV)/requirements.lock.new
+	awk 'BEGIN { print "# torch ($(TORCH) in the Makefile) is installed by pip after this lock; torch, triton,"; \
+	             print "# nvidia-* and cuda-* (its CUDA build) are left out. Refresh: make lock." } \
+	     /^[A-Za-z0-9]/ { skip = ($$1 ~ /^(torch|triton)==/ || $$1 ~ /^(nvidia|cuda)-/) } !skip' \
+	  $(VENV)/requirements.lock.new > $(VENV)/requirements.lock.cut
+	mv $(VENV)/requirements.lock.cut requirements.lock
+	rm -f $(VENV)/requirements.lock.new $(VENV)/lock-constraints.txt
+	@echo "requirements.lock: $$(grep -c '^[A-Za-z0-9]' requirements.lock) packages pinned"
 
 install: $(VENV)/.installed
 

@@ -26,8 +26,9 @@ datasets:
     color: true
     camera: image_2
     layout: kitti
-  kitti-mini:             # 300 real KITTI frames shipped in ../shared/reference
-    source: ../shared/reference/kitti_mini
+  kitti-mini:             # the first 300 frames of KITTI 00 (grey left camera, about 216 m)
+    source: ../shared/reference/kitti_mini   # or your own KITTI odometry copy: only its first `frames` frames are taken
+    frames: 300
     sequences: ["00"]
     train: []
     test: ["00"]

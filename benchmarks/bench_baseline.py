@@ -1,12 +1,12 @@
 """Monocular geometric VO baseline on real KITTI frames: speed, KITTI metric and scale drift.
 
-Whole kitti_mini sequence (shared/reference/kitti_mini: 300 grey 1241x376 frames of KITTI 00, about
-216 m) at full resolution, variants d1 (every frame) and d2 (every 2nd frame), road-plane scale
-(the baseline of the tables) and ground-truth scale (diagnosis: rotation and direction alone).
-Frames are decoded once beforehand, so ms/frame is the VO alone (minimum of `--repeats` runs).
-Prints a table and writes benchmarks/results/baseline.json.
+Whole kitti_mini sequence (300 grey 1241x376 frames of KITTI 00, about 216 m; `benchmarks.real_data`
+says where they are looked for) at full resolution, variants d1 (every frame) and d2 (every 2nd
+frame), road-plane scale (the baseline of the tables) and ground-truth scale (diagnosis: rotation
+and direction alone). Frames are decoded once beforehand, so ms/frame is the VO alone (minimum of
+`--repeats` runs). Prints a table and writes benchmarks/results/baseline.json.
 
-    .venv/bin/python benchmarks/bench_baseline.py [--repeats 1] [--frames 300] [--blur-radius 0]
+    .venv/bin/python -m benchmarks.bench_baseline [--repeats 1] [--frames 300] [--blur-radius 0]
 """
 
 from __future__ import annotations
@@ -18,14 +18,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from benchmarks.real_data import CAMERA, SEQUENCE, require_real_kitti
 from pipeline.datasets.kitti import open_sequence
-from pipeline.evaluation.baselines import iter_images, run_mono_vo
 from pipeline.evaluation.kitti_metric import evaluate_sequences
 from pipeline.geometry import relative_pose
 from pipeline.io import atomic_path
+from pipeline.references.geometric import iter_images, run_mono_vo
 
 ROOT = Path(__file__).resolve().parents[1]
-KITTI_MINI = ROOT.parent / "shared" / "reference" / "kitti_mini"
 RESULTS = ROOT / "benchmarks" / "results" / "baseline.json"
 
 
@@ -74,7 +74,8 @@ def main() -> None:
                         help="also run d2blur: Gaussian kernel 2r+1 at native size, OpenCV's sigma (r=10: 3.5 px)")
     args = parser.parse_args()
 
-    seq = open_sequence(KITTI_MINI, "00", "image_0")
+    root = require_real_kitti("bench_baseline")
+    seq = open_sequence(root, SEQUENCE, CAMERA)
     count = min(args.frames, len(seq))
     frames = list(iter_images(seq.image_paths[:count]))
     K = seq.camera[:, :3]
@@ -98,7 +99,7 @@ def main() -> None:
         print(f"{name:<14}{row['ms_per_frame']:>9.1f}{fmt(row['t_err_pct']):>9}{fmt(row['r_err_deg_per_m'], 4):>12}"
               f"{row['segments']:>9}{row['path_ratio']:>11.3f}{row['scale_drift_pct']:>9.1f}{row['end_error_m']:>8.2f}"
               f"{row['failed_pairs']:>6}{row['scale_fallbacks']:>7}")
-    meta = {"data": str(KITTI_MINI), "frames": count, "resolution": list(frames[0].shape[::-1]),
+    meta = {"data": str(root), "frames": count, "resolution": list(frames[0].shape[::-1]),
             "repeats": args.repeats, "blur_radius": args.blur_radius, "cv2_threads": cv2.getNumThreads(), "note": "shared 2-core machine, timings noisy"}
     with atomic_path(RESULTS) as tmp:
         tmp.write_text(json.dumps({"meta": meta, "runs": rows}, indent=2))

@@ -1,11 +1,12 @@
 """Flow-store benchmark on real flow: codecs, write overhead, training-like read throughput, schedulers.
 
-Real KITTI frames (shared/reference/kitti_mini, sequence 00, 300 grey frames) resized to 300x94,
-flow from `pipeline.flow.compute_flow` (DIS for the store; bf on a few pairs as the slow reference)
-over the d1, d2 and d3 consecutive pairs (547 pairs). Prints tables and writes
-benchmarks/results/store.json. Timings are the minimum of `--repeats` runs, as wall and CPU time.
+Real KITTI frames (sequence 00, 300 grey frames; `benchmarks.real_data` says where they are looked
+for) resized to 300x94, flow from `pipeline.flow.compute_flow` (DIS for the store; bf on a few
+pairs as the slow reference) over the d1, d2 and d3 consecutive pairs (547 pairs of 300 frames). Prints tables
+and writes benchmarks/results/store.json. Timings are the minimum of `--repeats` runs, as wall and
+CPU time.
 
-    .venv/bin/python benchmarks/bench_store.py [--repeats 3]
+    .venv/bin/python -m benchmarks.bench_store [--repeats 3]
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
+from benchmarks.real_data import CAMERA, SEQUENCE, require_real_kitti
 from pipeline.datasets.kitti import open_sequence
 from pipeline.flow import compute_flow
 from pipeline.flowstore import compute_store, open_flow_group
@@ -27,7 +29,6 @@ from pipeline.flowstore.layout import CODEC, DEFAULT_ENCODING, ENCODINGS, decode
 from pipeline.frames import FrameStore, write_frame_store
 
 ROOT = Path(__file__).resolve().parents[1]
-KITTI_MINI = ROOT.parent / "shared" / "reference" / "kitti_mini"
 RESULTS = ROOT / "benchmarks" / "results" / "store.json"
 SIZE = (94, 300)
 METHODS = (  # name, method, params, pairs
@@ -60,8 +61,8 @@ def best_of(repeats: int, fn) -> tuple[float, float, object]:
     return min(walls), min(cpus), result
 
 
-def make_inputs(work: Path) -> tuple[Path, dict]:
-    seq = open_sequence(KITTI_MINI, "00")
+def make_inputs(work: Path, root: Path) -> tuple[Path, dict]:
+    seq = open_sequence(root, SEQUENCE, CAMERA)
     frames = write_frame_store(work / "00.h5", seq, SIZE[1], SIZE[0], color=False)
     n = len(FrameStore(frames))
     variants = {f"00_d{s}": {"sequence": "00", "variant": f"d{s}", "step": s, "frames": list(range(0, n, s)),
@@ -73,6 +74,7 @@ def bench_methods(images: np.ndarray, repeats: int) -> dict:
     """Flow cost per pair of each reference method (bf on its first 16 pairs only: it is slow)."""
     out = {}
     for name, method, params, n in METHODS:
+        n = min(n, len(images) - 1)  # a shorter real-frames copy than kitti_mini's 300
         a, b = images[:n], images[1:n + 1]
         compute_flow(a[:1], b[:1], method, **params)  # warm-up: imports, numba compilation
         wall, cpu, _ = best_of(repeats if n > 16 else 1, lambda: compute_flow(a, b, method, **params))
@@ -179,11 +181,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    if not KITTI_MINI.is_dir():
-        raise SystemExit(f"{KITTI_MINI}: reference data not found")
+    root = require_real_kitti("bench_store")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        frames, variants = make_inputs(work)
+        frames, variants = make_inputs(work, root)
         with FrameStore(frames) as fs:
             images = fs.read(range(len(fs)))[..., 0]
         methods = bench_methods(images, args.repeats)
@@ -197,7 +198,8 @@ def main() -> None:
         schedulers = bench_schedulers(work, {"00_d1": variants["00_d1"]}, "dis", args.repeats)
     result = {
         "machine": "2 shared CPU cores loaded by other jobs; minimum of repeats; CPU time is the load-robust figure",
-        "data": {"frames": "kitti_mini 00, 300 grey frames", "size": SIZE, "pairs": 547,
+        "data": {"frames": f"{root} {SEQUENCE}, {len(images)} grey frames", "frame_count": len(images), "size": SIZE,
+                 "pairs": sum(len(v["frames"]) - 1 for v in variants.values()),
                  "dis_mean_abs_px": float(np.abs(flow).mean()), "dis_max_abs_px": float(np.abs(flow).max())},
         "chosen": {"encoding": DEFAULT_ENCODING, "codec": CODEC.to_dict()},
         "methods": methods, "codecs": codecs, "compute_store": stored, "read": read, "schedulers_d1": schedulers,
@@ -221,7 +223,7 @@ def print_tables(result: dict) -> None:
     print(f"{'method':<14}{'flow cpu':>10}{'flow wall':>11}{'write/flow':>12}")
     for name, r in result["methods"].items():
         print(f"{name:<14}{r['cpu_ms_per_pair']:10.2f}{r['wall_ms_per_pair']:11.2f}{r['write_over_flow_cpu']:12.1%}")
-    print("\ncompute_store (dis, 547 pairs, local threads) against a bare compute_flow loop")
+    print(f"\ncompute_store (dis, {d['pairs']} pairs, local threads) against a bare compute_flow loop")
     for enc, r in result["compute_store"].items():
         print(f"{enc:<10} cpu {r['cpu_s']:.2f} s vs {r['bare_cpu_s']:.2f} s ({r['cpu_overhead']:+.1%}); "
               f"wall {r['wall_s']:.2f} s vs {r['bare_wall_s']:.2f} s; "
@@ -231,7 +233,7 @@ def print_tables(result: dict) -> None:
     for enc, r in result["read"].items():
         print(f"{enc:<10} chunked {r['chunked_per_s_cpu']:7.0f} (cpu) {r['chunked_per_s_wall']:7.0f} (wall); "
               f"single {r['single_per_s_cpu']:5.0f} (cpu) {r['single_per_s_wall']:5.0f} (wall)")
-    print("\nschedulers (dis, d1, 299 pairs, wall): " + ", ".join(
+    print(f"\nschedulers (dis, d1, {d['frame_count'] - 1} pairs, wall): " + ", ".join(
         f"{k} {v['wall_s']:.2f} s" for k, v in result["schedulers_d1"].items()))
     print(f"\nwritten {RESULTS}")
 

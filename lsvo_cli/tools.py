@@ -42,13 +42,29 @@ def download_kitti(
     sequences: Optional[list[str]] = typer.Option(None, help="Sequence ids (default: all)."),
     copy: bool = typer.Option(False, help="Copy instead of symlinking an imported copy."),
     camera: str = typer.Option("auto", help="Camera folder to validate on import (image_0..image_3, auto)."),
+    frames: Optional[int] = typer.Option(
+        None, help="Take only the first N frames of each sequence (images, times, poses), e.g. kitti-mini: "
+                   "--sequences 00 --frames 300 --camera image_0 --target data/raw/kitti-mini."),
+    download_to: Path = typer.Option(
+        Path("data/raw/kitti"), help="With --frames and no --source: where the whole archives unpack first."),
 ) -> None:
-    """Download KITTI odometry (resume, checksum, safe extraction) or import a local copy."""
+    """Download KITTI odometry (resume, checksum, safe extraction) or import a local copy.
+
+    With --frames N the target gets only the first N frames of each sequence, from --source or,
+    without it, from a download into --download-to (KITTI serves whole archives only).
+    """
     from pipeline.datasets import download
     from stages.common import quiet
 
+    mode = "copy" if copy else "link"
+    if source is None and frames is not None:
+        if download_to.resolve() == target.resolve():
+            raise InputError(f"--frames: --download-to and --target are both {target}; the first frames need a "
+                             "target of their own (e.g. --target data/raw/kitti-mini)")
+        download.download_kitti(download_to, parts=tuple(parts), sequences=sequences, progress=not quiet())
+        source = download_to
     if source is not None:
-        download.import_kitti(source, target, sequences=sequences, camera=camera, mode="copy" if copy else "link")
+        download.import_kitti(source, target, sequences=sequences, camera=camera, mode=mode, frames=frames)
     else:
         download.download_kitti(target, parts=tuple(parts), sequences=sequences, progress=not quiet())
 
@@ -95,8 +111,9 @@ def flow_pair(
 
     from pipeline.datasets.sequence import read_image
     from pipeline.flow import compute_flow
-    from pipeline.flow.encode import flow_to_color, write_flow
-    from pipeline.frames import resize
+    from pipeline.flow.encode import write_flow
+    from pipeline.flowcolor import flow_to_color
+    from pipeline.imaging import resize
 
     images = [read_image(p, color=True) for p in (first, second)]
     if images[0].shape != images[1].shape:

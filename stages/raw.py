@@ -35,6 +35,12 @@ def run(params: Params) -> None:
 
         if spec.source == "download":
             parts = ("poses", "calib", "color" if spec.color else "gray")
-            download_kitti(target, parts=parts, sequences=spec.sequences, progress=not quiet())
+            if spec.frames is not None:  # the whole archives into data/raw/kitti, then the first frames from there
+                full = experiments.raw_dir("kitti")
+                download_kitti(full, parts=parts, sequences=spec.sequences, progress=not quiet())
+                import_kitti(full, target, sequences=spec.sequences, camera=spec.camera, mode="link", frames=spec.frames)
+            else:
+                download_kitti(target, parts=parts, sequences=spec.sequences, progress=not quiet())
         else:
-            import_kitti(Path(spec.source), target, sequences=spec.sequences, camera=spec.camera, mode="link")
+            import_kitti(Path(spec.source), target, sequences=spec.sequences, camera=spec.camera, mode="link",
+                         frames=spec.frames)

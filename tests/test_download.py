@@ -279,6 +279,65 @@ def test_download_kitti_rejects_unknown_parts_and_ids(tmp_path: Path) -> None:
         download.download_kitti(tmp_path, sequences=["30"])
 
 
+@pytest.mark.parametrize("mode", ["link", "copy"])
+def test_import_kitti_first_frames(tmp_path: Path, mode: str) -> None:
+    source = write_files(tmp_path / "kitti", kitti_files("00", 7))
+    target = tmp_path / "raw" / "kitti-mini"
+    assert download.import_kitti(source, target, sequences=["0"], camera="image_0", mode=mode, frames=4) == ["00"]
+    folder = target / "sequences" / "00"
+    images = sorted((folder / "image_0").iterdir())
+    assert [p.name for p in images] == [f"{i:06d}.png" for i in range(4)]
+    assert all(p.is_symlink() == (mode == "link") for p in images)
+    assert len((folder / "times.txt").read_text().splitlines()) == 4
+    assert len((target / "poses" / "00.txt").read_text().splitlines()) == 4
+    assert (folder / "calib.txt").read_bytes() == (source / "sequences/00/calib.txt").read_bytes()
+    seq = kitti.open_sequence(target, "00", "image_0")
+    assert len(seq) == 4 and len(seq.poses) == 4
+    np.testing.assert_allclose(seq.poses[:, 2, 3], [0.0, 1.0, 2.0, 3.0])
+    assert len(kitti.open_sequence(source, "00")) == 7 and not list(target.glob(".staging-*"))  # source untouched
+
+
+def test_import_kitti_first_frames_replaces_a_linked_sequence(tmp_path: Path) -> None:
+    source = write_files(tmp_path / "kitti", kitti_files("00", 5))
+    target = tmp_path / "mini"
+    download.import_kitti(source, target, mode="link")
+    assert (target / "sequences" / "00").is_symlink()
+    download.import_kitti(source, target, mode="link", frames=3)
+    assert not (target / "sequences" / "00").is_symlink() and len(kitti.open_sequence(target, "00")) == 3
+    assert len(kitti.open_sequence(source, "00")) == 5  # the unlinked source kept its frames
+
+
+@pytest.mark.parametrize(("frames", "message"), [(9, "5 frames, fewer than the 9 asked for"),
+                                                 (1, "at least 2 frames")])
+def test_import_kitti_first_frames_refuses_bad_counts(tmp_path: Path, frames: int, message: str) -> None:
+    source = write_files(tmp_path / "kitti", kitti_files("00", 5))
+    target = tmp_path / "mini"
+    with pytest.raises(InputError) as info:
+        download.import_kitti(source, target, frames=frames)
+    assert message in str(info.value) and "\n" not in str(info.value)
+    assert not target.exists()  # refused before anything is written
+
+
+def test_cli_download_kitti_first_frames(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from lsvo_cli import app
+
+    source = write_files(tmp_path / "kitti", kitti_files("00", 6))
+    target = tmp_path / "kitti-mini"
+    args = ["download", "kitti", "--source", str(source), "--sequences", "00", "--camera", "image_0",
+            "--target", str(target)]
+    result = CliRunner().invoke(app, [*args, "--frames", "4"])
+    assert result.exit_code == 0, result.output
+    assert len(kitti.open_sequence(target, "00", "image_0")) == 4
+    result = CliRunner().invoke(app, [*args, "--frames", "7"])
+    assert result.exit_code == 1 and result.output.strip().splitlines() == [
+        f"error: {source / 'sequences/00/image_0'}: 6 frames, fewer than the 7 asked for"]
+    result = CliRunner().invoke(app, ["download", "kitti", "--frames", "4", "--target", str(target),
+                                      "--download-to", str(target)])
+    assert result.exit_code == 1 and "need a target of their own" in result.output
+
+
 # ----------------------------------------------------------------------------------- Malaga
 
 def test_download_malaga_with_poses(server, tmp_path: Path) -> None:

@@ -41,7 +41,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path, PurePosixPath
 
 from pipeline.datasets import kitti
-from pipeline.datasets.sequence import check_image_end, read_image
+from pipeline.datasets.sequence import RawSequence, check_image_end, read_image
 from pipeline.errors import InputError
 from pipeline.io import atomic_path, interactive, remove_path, sha256_file
 
@@ -440,8 +440,33 @@ def _kitti_root(source: Path) -> Path:
                      "or dataset/sequences/... as the official zips unpack)")
 
 
+def _first_lines(path: Path, count: int) -> str:
+    """The first `count` non-empty lines of a text file (times.txt, a pose file), newline-terminated."""
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    return "".join(line + "\n" for line in lines[:count])
+
+
+def _place_first_frames(seq: RawSequence, source: Path, tmp: Path, frames: int, mode: str) -> list[str]:
+    """Stage the first `frames` frames of `seq`: the camera's images (linked or copied), times.txt and
+    the pose file cut to that many lines, calib.txt linked or copied. Returns the staged units."""
+    folder, camera = source / "sequences" / seq.name, seq.extra["camera"]
+    unit = f"sequences/{seq.name}"
+    for path in seq.image_paths[:frames]:
+        place_file(path, tmp / unit / camera / path.name, mode)
+    (tmp / unit / "times.txt").write_text(_first_lines(folder / "times.txt", frames))
+    place_file(folder / "calib.txt", tmp / unit / "calib.txt", mode)
+    units = [unit]
+    if seq.poses is not None:
+        pose_unit = f"poses/{seq.name}.txt"
+        (tmp / pose_unit).parent.mkdir(parents=True, exist_ok=True)
+        (tmp / pose_unit).write_text(_first_lines(source / pose_unit, frames))
+        units.append(pose_unit)
+    kitti.open_sequence(tmp, seq.name, camera)  # the cut sequence is a valid one
+    return units
+
+
 def import_kitti(source: Path, target: Path, sequences: Iterable[str | int] | None = None, camera: str = "auto",
-                 mode: str = "link") -> list[str]:
+                 mode: str = "link", frames: int | None = None) -> list[str]:
     """Validate a local KITTI odometry copy and link or copy it into the KITTI layout under `target`.
 
     source: a folder with ``sequences/`` (and ``poses/``), or the folder holding ``dataset/``.
@@ -451,8 +476,15 @@ def import_kitti(source: Path, target: Path, sequences: Iterable[str | int] | No
     to the source sequence folder and ``<target>/poses/NN.txt`` to its pose file (the source is
     never written to); "copy": the chosen camera folder, times.txt, calib.txt and the pose file are
     copied. Entries are built in a staging folder and renamed into place. Returns the ids imported.
+
+    frames: take only the first `frames` frames of each sequence (a small real-frames dataset such
+    as kitti-mini from a full KITTI copy): the chosen camera's first images, linked one by one or
+    copied, times.txt and ``poses/NN.txt`` written with their first `frames` lines, calib.txt linked
+    or copied. A sequence shorter than `frames` is an InputError, raised before anything is written.
     """
     check_mode(mode)
+    if frames is not None and frames < 2:
+        raise InputError(f"frames={frames}: a sequence needs at least 2 frames (one pair)")
     source, target = _kitti_root(Path(source)), Path(target)
     if target.resolve() == source.resolve():
         raise InputError(f"{target}: import target is the source folder itself")
@@ -462,12 +494,17 @@ def import_kitti(source: Path, target: Path, sequences: Iterable[str | int] | No
         raise InputError(f"{source / 'sequences'}: no sequence folders")
     opened = [kitti.open_sequence(source, name, camera) for name in ids]
     for seq in opened:
-        check_images(seq.image_paths)
+        if frames is not None and len(seq) < frames:
+            raise InputError(f"{seq.source}: {len(seq)} frames, fewer than the {frames} asked for")
+        check_images(seq.image_paths[:frames])
     with staging(target) as tmp:
         units = []
         for seq in opened:
             folder = source / "sequences" / seq.name
             unit = f"sequences/{seq.name}"
+            if frames is not None:
+                units += _place_first_frames(seq, source, tmp, frames, mode)
+                continue
             if mode == "link":
                 place_file(folder, tmp / unit, mode)
             else:
