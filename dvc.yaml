@@ -1,5 +1,6 @@
 # The paper's pipeline for the active `dataset` (params.yaml). Every stage is a thin `lsvo` command.
-# A stage's deps are its data, its stage module and the library code it runs. Its params are read from
+# A stage's deps are its data, its stage module, the library code it runs and requirements.lock (the
+# versions it runs with: a refreshed lock reruns everything). Its params are read from
 # data/params.resolved.yaml, which the `params` stage writes from params.yaml: every value validated and
 # resolved for the active profile, so that switching `profile` (or editing a value of the other profile)
 # reruns exactly the stages whose resolved settings change. The matrices read train.flows, train.archs,
@@ -18,6 +19,7 @@ stages:
   data:
     cmd: lsvo data
     deps:
+      - requirements.lock
       - stages/raw.py
       - stages/common.py
       - pipeline/datasets
@@ -38,6 +40,7 @@ stages:
   prepare:
     cmd: lsvo prepare
     deps:
+      - requirements.lock
       - data/raw/${dataset}
       - stages/prepare.py
       - stages/common.py
@@ -58,6 +61,7 @@ stages:
   variants:
     cmd: lsvo variants
     deps:
+      - requirements.lock
       - data/frames/${dataset}
       - stages/variants.py
       - stages/common.py
@@ -77,6 +81,7 @@ stages:
   blur:
     cmd: lsvo blur
     deps:
+      - requirements.lock
       - data/raw/${dataset}
       - data/frames/${dataset}
       - stages/blur.py
@@ -100,6 +105,7 @@ stages:
   flownet_pretrain:
     cmd: lsvo flownet pretrain
     deps:
+      - requirements.lock
       - data/raw/synthetic
       - stages/flownet.py
       - stages/common.py
@@ -128,6 +134,7 @@ stages:
       variant: [d1, d2, d3]
     cmd: lsvo flow compute --method ${item.method} --variant ${item.variant}
     deps:
+      - requirements.lock
       - data/variants/${dataset}/index.json
       - stages/flow.py
       - stages/common.py
@@ -156,6 +163,7 @@ stages:
       method: ${flow.methods}
     cmd: lsvo flow compute --method ${item.method} --variant d2blur
     deps:
+      - requirements.lock
       - data/variants/${dataset}/blur
       - stages/flow.py
       - stages/common.py
@@ -184,6 +192,7 @@ stages:
       variant: [d1, d2, d3]
     cmd: lsvo flow compute --method flownet --variant ${item.variant}
     deps:
+      - requirements.lock
       - data/variants/${dataset}/index.json
       - data/models/flownet/flownet.pt
       - stages/flow.py
@@ -211,6 +220,7 @@ stages:
   flow_flownet_blur:
     cmd: lsvo flow compute --method flownet --variant d2blur
     deps:
+      - requirements.lock
       - data/variants/${dataset}/blur
       - data/models/flownet/flownet.pt
       - stages/flow.py
@@ -242,6 +252,7 @@ stages:
       seed: ${train.seeds}
     cmd: lsvo train --run ${item.flow}-${item.arch}-d1-s${item.seed}
     deps:
+      - requirements.lock
       - data/flow/${train_dataset}/${item.flow}/d1.zarr
       - stages/train.py
       - stages/common.py
@@ -285,6 +296,7 @@ stages:
       seed: ${train.seeds}
     cmd: lsvo train --run ${item.flow}-${item.arch}-d1d3-s${item.seed}
     deps:
+      - requirements.lock
       - data/flow/${train_dataset}/${item.flow}/d1.zarr
       - data/flow/${train_dataset}/${item.flow}/d3.zarr
       - stages/train.py
@@ -329,6 +341,7 @@ stages:
       seed: ${train.seeds}
     cmd: lsvo predict --run ${item.flow}-${item.arch}-d1-s${item.seed}
     deps:
+      - requirements.lock
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt
       - data/flow/${dataset}/${item.flow}/d1.zarr
       - stages/predict.py
@@ -359,6 +372,7 @@ stages:
       seed: ${train.seeds}
     cmd: lsvo predict --run ${item.flow}-${item.arch}-d1d3-s${item.seed}
     deps:
+      - requirements.lock
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt
       - data/flow/${dataset}/${item.flow}/d2.zarr
       - data/flow/${dataset}/${item.flow}/d2blur.zarr
@@ -386,6 +400,7 @@ stages:
   baseline:
     cmd: lsvo baseline
     deps:
+      - requirements.lock
       - data/raw/${dataset}
       - data/frames/${dataset}
       - data/frames/${train_dataset}
@@ -417,6 +432,7 @@ stages:
   evaluate:
     cmd: lsvo evaluate run
     deps:
+      - requirements.lock
       - data/frames/${dataset}
       - data/variants/${dataset}/index.json
       - data/predictions/${dataset}
@@ -446,13 +462,16 @@ stages:
   report:
     cmd: lsvo report
     deps:
+      - requirements.lock
       - data/frames/${dataset}
       - data/variants/${dataset}/index.json
       - data/evaluation/${dataset}
       - data/predictions/${dataset}
+      - data/models/flownet/flownet.pt
       - stages/report.py
       - stages/common.py
       - pipeline/evaluation
+      - pipeline/versions.py
       - pipeline/frames.py
       - pipeline/variants.py
       - pipeline/datasets/kitti.py
@@ -465,10 +484,11 @@ stages:
       - data/params.resolved.yaml:
           - profile
           - dataset
+          - train_dataset
           - datasets.${dataset}.test
-          - train.flows
-          - train.archs
-          - train.seeds
+          - train
+          - flow.bf.preset
+          - flow.flownet.checkpoint
     outs:
       - data/report/${dataset}/report.html
       - data/report/${dataset}/report.md

@@ -1,6 +1,9 @@
-"""Stage `predict`: trajectories of one trained run on the test groups it is evaluated on."""
+"""Stage `predict`: trajectories of one trained run on the test groups it is evaluated on, and run.json
+(where and in which precision the network trained and predicted: the report's configuration block)."""
 
 from __future__ import annotations
+
+import json
 
 from pipeline import experiments
 from pipeline.config import Params
@@ -26,3 +29,4 @@ def run(params: Params, run_name: str) -> None:
                                              first_pose=first)
                 write_poses(out / f"{group}.txt", poses)
                 log.info("predict %s %s: %d poses", run_name, group, len(poses))
+        (out / "run.json").write_text(json.dumps(predictor.provenance(), indent=1) + "\n")

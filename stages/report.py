@@ -1,15 +1,46 @@
-"""Stage `report`: the paper's Table II/III and figures from the evaluations and trajectories."""
+"""Stage `report`: the paper's Table II/III and figures from the evaluations and trajectories, opened by
+the configuration that produced them."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_truth
 from pipeline.evaluation.kitti_metric import read_evaluation
 from pipeline.evaluation.report import FAIL, RunResult, build_report
+from pipeline.io import sha256_file
+from pipeline.versions import library_versions
 from stages.common import log
+
+
+def configuration(params: Params) -> dict:
+    """What produced the report: profile, data, the training recipe, the FlowNet weights, where and in which
+    precision every run trained and predicted (its predictions' run.json), and the library versions."""
+    train, spec = params.train, params.test_data
+    weights = Path(params.flow.flownet.checkpoint)
+    runs = experiments.runs(train.flows, train.archs, train.seeds)
+    return {
+        "profile": params.profile, "dataset": spec.name, "train_dataset": params.train_dataset,
+        "test_sequences": " ".join(spec.test), "seeds": train.seeds,
+        "epochs": {arch: params.network(arch).epochs for arch in train.archs},
+        "beta": {arch: params.network(arch).beta for arch in train.archs},
+        "flow_encoding": {flow: train.encoding for flow in train.flows}, "flow_scale": train.flow_scale,
+        "bf_preset": params.flow.bf.preset,
+        "bf_backend": "numba on a CPU, torch on CUDA (brox backend 'auto')",
+        "flownet_weights_sha256": sha256_file(weights) if weights.is_file() else "absent",
+        "runs": {run.name: _provenance(experiments.predictions_dir(spec.name, run)) for run in runs},
+        "versions": library_versions(),
+    }
+
+
+def _provenance(folder: Path) -> str:
+    """'trained on cpu in float32, predicted on cpu in float32' from a predictions folder's run.json."""
+    facts = json.loads((folder / "run.json").read_text())
+    return (f"trained on {facts['train']['device']} in {facts['train']['precision']}, "
+            f"predicted on {facts['predict']['device']} in {facts['predict']['precision']}")
 
 
 def run(params: Params) -> None:
@@ -18,10 +49,10 @@ def run(params: Params) -> None:
     results = []
     for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds):
         if json.loads(item.evaluation.read_text()).get("failed"):
-            results.append(RunResult(item.label, item.variant, FAIL))
+            results.append(RunResult(item.label, item.variant, FAIL, seed=item.seed))
             continue
         results.append(RunResult(item.label, item.variant, read_evaluation(item.evaluation),
-                                 read_trajectories(item.predictions, gt[item.variant], item.variant)))
+                                 read_trajectories(item.predictions, gt[item.variant], item.variant), seed=item.seed))
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
-                         f"LS-VO reproduction on {spec.name} ({params.profile} profile)")
+                         f"LS-VO reproduction on {spec.name} ({params.profile} profile)", configuration(params))
     log.info("report: %s", ", ".join(str(p) for p in paths.values()))

@@ -128,7 +128,14 @@ def test_pipeline_outputs(project):
     metrics = json.loads((report / "metrics.json").read_text())
     html = (report / "report.html").read_text()
     assert "LS-VO (BF)" in html and "<img" in html and "http" not in re.sub(r"<a [^>]*>", "", html).split("<body")[0]
-    assert set(metrics) <= {"d1", "d2", "d2 + blur"}
+    assert list(metrics)[0] == "configuration" and list(metrics)[-1] == "claims"
+    assert set(metrics) - {"configuration", "claims"} <= {"d1", "d2", "d2 + blur"}
+    config = metrics["configuration"]
+    assert config["profile"] == "quick" and config["seeds"] == [0] and config["epochs"] == {"stvo": 2, "lsvo": 1}
+    assert set(config["runs"]) == {f"{f}-{a}-{t}-s0" for f in ("bf", "flownet") for a in ("stvo", "lsvo")
+                                   for t in ("d1", "d1d3")}
+    assert all(value.startswith("trained on cpu in ") for value in config["runs"].values())
+    assert config["versions"]["numpy"] == np.__version__ and len(config["flownet_weights_sha256"]) == 64
     for run in ("bf-lsvo-d1-s0", "flownet-stvo-d1-s0"):
         poses = (project / f"data/predictions/synthetic/{run}/02_d1.txt").read_text().splitlines()
         assert len(poses) == 60 and all(len(p.split()) == 12 for p in poses)
@@ -280,3 +287,22 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
                 other_value = metrics[0][experiment][column][key]
                 assert other_value == (value if value is None else pytest.approx(value, rel=1e-2, abs=1e-4)), \
                     (experiment, column, key)
+
+
+def test_dis_in_the_trained_flows_adds_its_columns(project):
+    """train.flows (with its stores in flow.methods) steers the graph and the report: adding dis trains,
+    predicts and reports ST-VO (DIS) and LS-VO (DIS), and reruns no BF or FlowNet training."""
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["train"]["flows"].append("dis")
+    params["flow"]["methods"].append("dis")
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    ran = set(repro(project))
+    dis_runs = {f"{stage}@dis-{arch}-0" for stage in ("train_d1", "train_d1d3", "predict_d1", "predict_d1d3")
+                for arch in ("stvo", "lsvo")}
+    assert ran == {"params", "flow@dis-d1", "flow@dis-d2", "flow@dis-d3", "flow_blur@dis", *dis_runs,
+                   "evaluate", "report"}
+    metrics = json.loads((project / "data/report/synthetic/metrics.json").read_text())
+    for variant in ("d1", "d2", "d2 + blur"):
+        for column in ("ST-VO (DIS)", "LS-VO (DIS)"):
+            assert metrics[variant][column]["segments"] >= 0, (variant, column)
+    assert "LS-VO (DIS)" in (project / "data/report/synthetic/report.md").read_text()

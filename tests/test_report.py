@@ -59,18 +59,25 @@ def report(tmp_path_factory):
     return {"paths": paths, "out": out, "results": results, "evaluations": evaluations}
 
 
-def main_table_rows(markdown: str) -> dict[str, list[str]]:
-    """Rows of the first Markdown table: {row label: cells in METHODS order}."""
+def main_table(markdown: str) -> tuple[dict[str, str], dict[str, list[str]]]:
+    """The first Markdown table: ({row label: segment count}, {row label: cells in METHODS order})."""
     block = markdown.split("## ")[1]
     rows = [line for line in block.splitlines() if line.startswith("| ")]
     header = [c.strip() for c in rows[0].strip("|").split("|")]
-    assert header[1:] == list(METHODS)
-    return {cells[0]: cells[1:] for cells in ([c.strip() for c in r.strip("|").split("|")] for r in rows[1:])}
+    assert header[1:] == ["segments", *METHODS]
+    cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows[1:]]
+    return {c[0]: c[1] for c in cells}, {c[0]: c[2:] for c in cells}
+
+
+def main_table_rows(markdown: str) -> dict[str, list[str]]:
+    return main_table(markdown)[1]
 
 
 def test_table_bold_fail_and_missing(report):
-    rows = main_table_rows(report["paths"]["report.md"].read_text())
+    segments, rows = main_table(report["paths"]["report.md"].read_text())
     assert list(rows) == ["d1", "d2", "d2 + blur"]
+    assert segments == {"d1": str(report["evaluations"]["geometric"]["segments"]), "d2": "–",
+                        "d2 + blur": str(report["evaluations"]["geometric"]["segments"])}
     d1 = dict(zip(METHODS, rows["d1"]))
     evaluations = report["evaluations"]
     assert min(evaluations, key=lambda m: evaluations[m]["t_err_pct"]) == "LS-VO (BF)"
@@ -103,7 +110,7 @@ def test_html_is_self_contained(report):
 
 def test_metrics_json_equals_inputs(report):
     metrics = json.loads(report["paths"]["metrics.json"].read_text())
-    assert list(metrics) == ["d1", "d2 + blur"]
+    assert list(metrics) == ["configuration", "d1", "d2 + blur", "claims"]
     assert "ST-VO (Flow)" not in metrics["d1"] and "geometric" not in metrics["d2 + blur"]
     for method, evaluation in report["evaluations"].items():
         entry = metrics["d1"][method]
@@ -149,3 +156,56 @@ def test_html_renders_in_headless_chromium(report, tmp_path):
     pixels = matplotlib.image.imread(shot)
     assert pixels.shape[:2] == (2000, 1280)
     assert pixels[..., :3].std() > 0.05  # not a blank page
+
+
+def test_several_seeds_make_one_cell_with_mean_and_spread(report, tmp_path):
+    """Two seeds of a method: the cell is their mean ± sample std, metrics.json keeps each seed's value."""
+    gt = drive()
+    evaluations = [km.evaluate_sequences({"09": (gt, estimate(gt, factor, 0.004))}) for factor in (1.01, 1.05)]
+    results = [RunResult("LS-VO (BF)", "d1", e, seed=seed) for seed, e in enumerate(evaluations)]
+    paths = build_report(results, tmp_path, "kitti", "seeds")
+    t = [e["t_err_pct"] for e in evaluations]
+    r = [e["r_err_deg_per_m"] for e in evaluations]
+    mean, std = np.mean(t), np.std(t, ddof=1)
+    cell = dict(zip(METHODS, main_table_rows(paths["report.md"].read_text())["d1"]))["LS-VO (BF)"]
+    assert cell == f"**{mean:.2f}** ± {std:.2f} / **{np.mean(r):.4f}** ± {np.std(r, ddof=1):.4f}"
+    metrics = json.loads(paths["metrics.json"].read_text())
+    entry = metrics["d1"]["LS-VO (BF)"]
+    assert entry["seeds"] == 2 and entry["t_err_pct_per_seed"] == t and entry["segments"] == evaluations[0]["segments"]
+    assert entry["t_err_pct"] == pytest.approx(mean) and entry["t_err_pct_std"] == pytest.approx(std)
+    with pytest.raises(ValueError, match="two results .* seed 1"):
+        build_report([*results, RunResult("LS-VO (BF)", "d1", evaluations[0], seed=1)], tmp_path, "k", "t")
+
+
+@pytest.mark.parametrize("a_seeds, b_seeds, verdict", [
+    ([1.0, 1.2, 1.1], [2.0, 2.2, 2.1], "ahead of"),
+    ([2.0, 2.2, 2.1], [1.0, 1.2, 1.1], "behind"),
+    ([1.0, 2.5, 1.1], [2.0, 2.2, 2.1], "within the spread of"),   # one seed disagrees
+    ([0.1, 1.95, 1.95], [2.0, 2.0, 2.0], "within the spread of"),  # every seed agrees, gap 0.67 < std 1.07
+    ([1.0], [2.0], "cannot rank"),
+])
+def test_ranking_rule(a_seeds, b_seeds, verdict):
+    from pipeline.evaluation.report import _over_seeds, compare
+
+    def cell(values):
+        entries = [{"t_err_pct": v, "r_err_deg_per_m": 0.01, "segments": 10} for v in values]
+        return entries[0] if len(entries) == 1 else _over_seeds(entries)
+
+    assert compare(cell(a_seeds), cell(b_seeds)) == verdict
+    reference = {"t_err_pct": 50.0, "r_err_deg_per_m": 0.1, "segments": 10}
+    assert compare(cell([1.0, 1.1]), reference, b_reference=True) == "ahead of"
+    assert compare(cell([1.0]), reference, b_reference=True) == "cannot rank"
+
+
+def test_report_states_configuration_and_claims(tmp_path):
+    gt = drive()
+    results = [RunResult("LS-VO (BF)", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 1.01))}), seed=0),
+               RunResult("ST-VO (BF)", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 1.05))}), seed=0),
+               RunResult("constant velocity", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 1.3))}))]
+    paths = build_report(results, tmp_path, "kitti", "t", configuration={"profile": "quick", "seeds": [0],
+                                                                        "versions": {"torch": "2.13.0"}})
+    markdown = paths["report.md"].read_text()
+    assert "- profile: quick" in markdown and "- versions.torch: 2.13.0" in markdown
+    assert "d1: LS-VO (BF) vs ST-VO (BF): cannot rank, fewer than 2 seeds" in markdown
+    metrics = json.loads(paths["metrics.json"].read_text())
+    assert metrics["configuration"]["seeds"] == [0] and len(metrics["claims"]) == 3

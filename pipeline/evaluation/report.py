@@ -28,7 +28,8 @@ from typing import Literal
 import numpy as np
 from matplotlib.figure import Figure
 
-from pipeline.experiments import TEST_VARIANTS, variant_label
+from pipeline.experiments import TEST_VARIANTS, TRIVIAL_LABELS, variant_label
+from pipeline.evaluation.aggregate import spread
 from pipeline.evaluation.plots import error_figure, png_bytes, trajectory_figure
 from pipeline.io import atomic_path
 
@@ -54,13 +55,16 @@ class RunResult:
 
     method: a column (METHODS, others are appended); variant: a row ("d1", "d2", "d2 + blur" or the
     data names "d2blur"...); evaluation: kitti_metric.evaluate_sequences' dict, or FAIL when
-    tracking failed; trajectories: {sequence: (gt (N, 4, 4), est (N, 4, 4))} for the figures.
+    tracking failed; trajectories: {sequence: (gt (N, 4, 4), est (N, 4, 4))} for the figures;
+    seed: the training seed of a network's run (several seeds of one method and variant become one
+    cell, mean ± std), None for a reference.
     """
 
     method: str
     variant: str
     evaluation: Mapping | Literal["fail"]
     trajectories: Mapping[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    seed: int | None = None
 
     @property
     def failed(self) -> bool:
@@ -72,21 +76,48 @@ Cell = Mapping | Literal["fail"] | None  # evaluation (or one sequence of it), F
 
 @dataclass(frozen=True)
 class _Grid:
-    """Runs by (variant label, method), with the row and column order of the table."""
+    """Runs by (variant label, method): one per seed, with the row and column order of the table."""
 
     variants: tuple[str, ...]
     methods: tuple[str, ...]
-    runs: dict[tuple[str, str], RunResult]
+    runs: dict[tuple[str, str], list[RunResult]]
+
+    def first(self, variant: str, method: str) -> RunResult | None:
+        """The run of the first seed (figures show it)."""
+        runs = self.runs.get((variant, method))
+        return runs[0] if runs else None
 
     def cell(self, variant: str, method: str, sequence: str | None = None) -> Cell:
-        run = self.runs.get((variant, method))
-        if run is None or run.failed or sequence is None:
-            return None if run is None else run.evaluation
-        return run.evaluation["sequences"].get(sequence)
+        """The evaluation of a table cell: one run's, or the mean ± std over seeds (`_over_seeds`)."""
+        runs = self.runs.get((variant, method))
+        if runs is None or runs[0].failed:
+            return None if runs is None else FAIL
+        entries = [run.evaluation if sequence is None else run.evaluation["sequences"].get(sequence) for run in runs]
+        if any(entry is None for entry in entries):
+            return None
+        return entries[0] if len(entries) == 1 else _over_seeds(entries)
 
     def sequences(self, variant: str) -> list[str]:
-        runs = [run for (v, _), run in self.runs.items() if v == variant and not run.failed]
+        runs = [run for (v, _), group in self.runs.items() if v == variant for run in group if not run.failed]
         return sorted({name for run in runs for name in run.evaluation["sequences"]})
+
+
+def _over_seeds(entries: Sequence[Mapping]) -> dict:
+    """Several seeds' evaluations of one cell -> the mean of each number, with the spread of t and r
+    (`aggregate.spread`: sample std, ddof 1) and the per-seed values; segments are the ground truth's,
+    the same for every seed."""
+    keys = ("t_err_pct", "r_err_deg_per_m", *(k for k, _, _ in SECONDARY))
+    out: dict = {"segments": entries[0]["segments"], "seeds": len(entries)}
+    for key in keys:
+        values = [entry.get(key) for entry in entries]
+        if any(v is None for v in values):
+            out[key] = None
+            continue
+        stats = spread(values)
+        out[key] = stats["mean"]
+        if key in ("t_err_pct", "r_err_deg_per_m"):
+            out[f"{key}_std"], out[f"{key}_per_seed"] = stats["std"], values
+    return out
 
 
 def _ordered(preferred: Sequence[str], seen: Sequence[str]) -> tuple[str, ...]:
@@ -95,14 +126,14 @@ def _ordered(preferred: Sequence[str], seen: Sequence[str]) -> tuple[str, ...]:
 
 
 def _grid(results: Sequence[RunResult]) -> _Grid:
-    runs: dict[tuple[str, str], RunResult] = {}
+    runs: dict[tuple[str, str], list[RunResult]] = {}
     for run in results:
         key = (variant_label(run.variant), run.method)
-        if key in runs:
-            raise ValueError(f"two results for {run.method!r} on {key[0]!r}")
+        if any(other.seed == run.seed for other in runs.get(key, [])):
+            raise ValueError(f"two results for {run.method!r} on {key[0]!r}" + (f", seed {run.seed}" if run.seed is not None else ""))
         if run.evaluation != FAIL and not (isinstance(run.evaluation, Mapping) and "t_err_pct" in run.evaluation):
             raise ValueError(f"{run.method!r} on {key[0]!r}: evaluation must be an evaluation dict or {FAIL!r}")
-        runs[key] = run
+        runs.setdefault(key, []).append(run)
     variants = _ordered(VARIANTS, [v for v, _ in runs])
     methods = _ordered(METHODS, [m for _, m in runs])
     return _Grid(variants, methods, runs)
@@ -137,19 +168,32 @@ def _row_cells(cells: Sequence[Cell]) -> list[tuple[Piece, ...]]:
             out.append(_plain("n/a"))
         else:
             t, r = _number(cell["t_err_pct"], T_DIGITS), _number(cell["r_err_deg_per_m"], R_DIGITS)
-            out.append(((t, t == best_t), (" / ", False), (r, r == best_r)))
+            if cell.get("t_err_pct_std") is not None:
+                out.append(((t, t == best_t), (f" ± {_number(cell['t_err_pct_std'], T_DIGITS)} / ", False),
+                            (r, r == best_r), (f" ± {_number(cell['r_err_deg_per_m_std'], R_DIGITS)}", False)))
+            else:
+                out.append(((t, t == best_t), (" / ", False), (r, r == best_r)))
     return out
+
+
+def _segments(cells: Sequence[Cell]) -> tuple[Piece, ...]:
+    """The row's segment count: every method of a row is scored against the same ground truth."""
+    counts = {c["segments"] for c in cells if isinstance(c, Mapping)}
+    return _plain(", ".join(str(n) for n in sorted(counts)) if counts else MISSING)
 
 
 def _tables(grid: _Grid) -> list[Table]:
     """The main table, then per variant the per-sequence table and the secondary numbers."""
-    tables = [("KITTI error, pooled over the test sequences: t [%] / r [deg/m]", ["", *grid.methods],
-               [[_plain(v), *_row_cells([grid.cell(v, m) for m in grid.methods])] for v in grid.variants])]
+    def row(label: str, cells: list[Cell]) -> list[tuple[Piece, ...]]:
+        return [_plain(label), _segments(cells), *_row_cells(cells)]
+
+    tables = [("KITTI error, pooled over the test sequences: t [%] / r [deg/m]", ["", "segments", *grid.methods],
+               [row(v, [grid.cell(v, m) for m in grid.methods]) for v in grid.variants])]
     for variant in grid.variants:
-        rows = [[_plain(s), *_row_cells([grid.cell(variant, m, s) for m in grid.methods])]
-                for s in grid.sequences(variant)]
+        rows = [row(s, [grid.cell(variant, m, s) for m in grid.methods]) for s in grid.sequences(variant)]
         if rows:
-            tables.append((f"{variant}: per sequence, t [%] / r [deg/m]", ["sequence", *grid.methods], rows))
+            tables.append((f"{variant}: per sequence, t [%] / r [deg/m]", ["sequence", "segments", *grid.methods],
+                           rows))
     for variant in grid.variants:
         done = {m: c for m in grid.methods if isinstance(c := grid.cell(variant, m), Mapping)}
         rows = [[_plain(m), *(_plain(MISSING if c.get(k) is None else _number(c[k], d)) for k, _, d in SECONDARY)]
@@ -160,18 +204,88 @@ def _tables(grid: _Grid) -> list[Table]:
     return tables
 
 
+RULE = ("A is ahead of B on t when both have at least 2 seeds (a reference counts as every seed), every seed "
+        "of A is below B's value of the same seed, and the gap of the means exceeds both standard deviations; "
+        "otherwise they are within the spread. One seed cannot rank.")
+def compare(a: Cell, b: Cell, a_reference: bool = False, b_reference: bool = False) -> str:
+    """The verdict on t of cell a against cell b by RULE: 'ahead of', 'behind', 'within the spread of' or
+    'cannot rank'; a reference (deterministic) holds one value, the same for every seed."""
+    if not all(isinstance(c, Mapping) and c["t_err_pct"] is not None for c in (a, b)):
+        return "cannot rank"
+    seeds = [len(c.get("t_err_pct_per_seed") or [c["t_err_pct"]]) for c, ref in ((a, a_reference), (b, b_reference))
+             if not ref]
+    if not seeds or min(seeds) < 2:
+        return "cannot rank"
+    n = min(seeds)
+
+    def values(cell: Mapping, reference: bool) -> list[float]:
+        return [cell["t_err_pct"]] * n if reference else list(cell["t_err_pct_per_seed"])[:n]
+
+    pairs = list(zip(values(a, a_reference), values(b, b_reference)))
+    gap = b["t_err_pct"] - a["t_err_pct"]
+    spread_ = max(a.get("t_err_pct_std") or 0.0, b.get("t_err_pct_std") or 0.0)
+    if all(x < y for x, y in pairs) and gap > spread_:
+        return "ahead of"
+    if all(x > y for x, y in pairs) and -gap > spread_:
+        return "behind"
+    return "within the spread of"
+
+
+def _comparisons(grid: _Grid) -> list[str]:
+    """The paper's claims, one line per variant and pair: LS-VO against ST-VO for each flow, and each
+    learned method against each trivial reference (zero motion, constant velocity)."""
+    lines = []
+    learned = [m for m in grid.methods if m not in (*TRIVIAL_LABELS, "geometric")]
+    for variant in grid.variants:
+        pairs = [(m, m.replace("LS-VO", "ST-VO")) for m in learned
+                 if m.startswith("LS-VO") and m.replace("LS-VO", "ST-VO") in learned]
+        pairs += [(m, ref) for m in learned for ref in TRIVIAL_LABELS]
+        for a, b in pairs:
+            cells = (grid.cell(variant, a), grid.cell(variant, b))
+            if any(c is None for c in cells):
+                continue
+            verdict = compare(*cells, b_reference=b in TRIVIAL_LABELS)
+            numbers = " vs ".join(_t_text(c) for c in cells)
+            lines.append(f"{variant}: {a} {verdict} {b} (t {numbers})" if verdict != "cannot rank"
+                         else f"{variant}: {a} vs {b}: cannot rank, fewer than 2 seeds (t {numbers})")
+    return lines
+
+
+def _t_text(cell: Cell) -> str:
+    if not isinstance(cell, Mapping) or cell["t_err_pct"] is None:
+        return "fail" if cell == FAIL else "n/a"
+    std, seeds = cell.get("t_err_pct_std"), cell.get("seeds", 1)
+    spread_ = f" ± {_number(std, T_DIGITS)}" if std is not None else ""
+    return f"{_number(cell['t_err_pct'], T_DIGITS)}{spread_} % over {seeds} seed{'s' if seeds != 1 else ''}"
+
+
 NOTE = ("KITTI odometry metric with the devkit's rules (segments of 100..800 m every 10 frames, no alignment, "
-        "no scale correction). Best t and r of each row in bold. fail = tracking failed; – = not run; "
-        "n/a = no sequence reached 100 m.")
+        "no scale correction); segments: how many the row's numbers average. With several training seeds a "
+        "cell is mean ± sample std over the seeds (figures show the first seed). Best t and r of each row in "
+        "bold (of the means). fail = tracking failed; – = not run; n/a = no sequence reached 100 m.")
 
 
-def _markdown(title: str, dataset: str, tables: list[Table]) -> str:
+def _config_lines(configuration: Mapping) -> list[str]:
+    """'key: value' lines of the configuration block (nested mappings as key.sub)."""
+    lines = []
+    for key, value in configuration.items():
+        if isinstance(value, Mapping):
+            lines += [f"{key}.{line}" for line in _config_lines(value)]
+        else:
+            lines.append(f"{key}: {value}")
+    return lines
+
+
+def _markdown(title: str, dataset: str, tables: list[Table], configuration: Mapping, comparisons: list[str]) -> str:
     lines = [f"# {title}", "", f"Dataset: {dataset}. {NOTE}", ""]
+    if configuration:
+        lines += ["## Configuration", "", *(f"- {line}" for line in _config_lines(configuration)), ""]
     for caption, header, rows in tables:
         lines += [f"## {caption}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for row in rows:
             lines.append("| " + " | ".join("".join(f"**{t}**" if b else t for t, b in cell) for cell in row) + " |")
         lines.append("")
+    lines += ["## The paper's claims", "", RULE, "", *(f"- {line}" for line in comparisons), ""]
     return "\n".join(lines)
 
 
@@ -211,17 +325,18 @@ def _img(fig: Figure, caption: str) -> str:
 def _figures(grid: _Grid) -> str:
     parts = []
     for variant in grid.variants:
-        evaluations = {m: grid.cell(variant, m) for m in grid.methods if isinstance(grid.cell(variant, m), Mapping)}
+        firsts = {m: grid.first(variant, m) for m in grid.methods}
+        evaluations = {m: run.evaluation for m, run in firsts.items() if run is not None and not run.failed}
         if evaluations:
             parts.append(f"<h2>{html.escape(variant)}: error vs path length and speed</h2>\n")
             for axis in ("length", "speed"):
                 caption = f"{variant}: KITTI error vs {axis} (dashed: trivial references, they may run off the top)"
                 parts.append(_img(error_figure(evaluations, axis), caption))
-        sequences = sorted({s for m in grid.methods if (run := grid.runs.get((variant, m))) for s in run.trajectories})
+        sequences = sorted({s for m in grid.methods if (run := grid.first(variant, m)) for s in run.trajectories})
         if sequences:
             parts.append(f"<h2>{html.escape(variant)}: trajectories (top view)</h2>\n<div class=\"trajectories\">\n")
             for sequence in sequences:
-                runs = [r for m in grid.methods if (r := grid.runs.get((variant, m))) and sequence in r.trajectories]
+                runs = [r for m in grid.methods if (r := grid.first(variant, m)) and sequence in r.trajectories]
                 gt = runs[0].trajectories[sequence][0]
                 estimates = {r.method: r.trajectories[sequence][1] for r in runs}
                 title = f"{variant}, sequence {sequence}"
@@ -230,22 +345,34 @@ def _figures(grid: _Grid) -> str:
     return "".join(parts)
 
 
-def _html(title: str, dataset: str, tables: list[Table], figures: str) -> str:
-    body = "".join(_html_table(*table) for table in tables)
+def _html_list(heading: str, items: list[str], intro: str = "") -> str:
+    intro = f'<p class="note">{html.escape(intro)}</p>\n' if intro else ""
+    entries = "".join(f"<li>{html.escape(item)}</li>\n" for item in items)
+    return f"<h2>{html.escape(heading)}</h2>\n{intro}<ul>\n{entries}</ul>\n"
+
+
+def _html(title: str, dataset: str, tables: list[Table], figures: str, configuration: Mapping,
+          comparisons: list[str]) -> str:
+    config = _html_list("Configuration", _config_lines(configuration)) if configuration else ""
+    body = "".join(_html_table(*table) for table in tables) + _html_list("The paper's claims", comparisons, RULE)
     return (
         f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>\n'
         f"<style>{_CSS}</style></head><body>\n<h1>{html.escape(title)}</h1>\n"
-        f'<p class="note">Dataset: {html.escape(dataset)}. {html.escape(NOTE)}</p>\n{body}{figures}</body></html>\n'
+        f'<p class="note">Dataset: {html.escape(dataset)}. {html.escape(NOTE)}</p>\n{config}{body}{figures}'
+        "</body></html>\n"
     )
 
 
 def _metrics(grid: _Grid) -> dict:
+    """{variant: {method: {t_err_pct, r_err_deg_per_m, segments[, seeds, *_std, *_per_seed]}}}."""
+    keys = ("t_err_pct", "r_err_deg_per_m", "segments", "seeds", "t_err_pct_std", "r_err_deg_per_m_std",
+            "t_err_pct_per_seed", "r_err_deg_per_m_per_seed")
     out: dict = {}
-    for (variant, method), run in grid.runs.items():
-        if not run.failed:
-            entry = {k: run.evaluation[k] for k in ("t_err_pct", "r_err_deg_per_m", "segments")}
-            out.setdefault(variant, {})[method] = entry
-    return {v: {m: out[v][m] for m in grid.methods if m in out[v]} for v in grid.variants if v in out}
+    for variant in grid.variants:
+        for method in grid.methods:
+            if isinstance(cell := grid.cell(variant, method), Mapping):
+                out.setdefault(variant, {})[method] = {k: cell[k] for k in keys if k in cell}
+    return out
 
 
 def _curve_rows(grid: _Grid, rows_key: str, x_key: str) -> list[dict]:
@@ -254,8 +381,8 @@ def _curve_rows(grid: _Grid, rows_key: str, x_key: str) -> list[dict]:
          "t_err_pct": row["t_err_pct"], "r_err_deg_per_m": row["r_err_deg_per_m"]}
         for variant in grid.variants
         for method in grid.methods
-        if isinstance(evaluation := grid.cell(variant, method), Mapping)
-        for row in evaluation.get(rows_key, [])
+        if (run := grid.first(variant, method)) is not None and not run.failed
+        for row in run.evaluation.get(rows_key, [])
     ]
 
 
@@ -271,16 +398,24 @@ def _write_text(path: Path, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
-def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, title: str) -> dict[str, Path]:
-    """Write report.html, report.md, metrics.json and the two CSVs into out_dir; return their paths."""
+def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, title: str,
+                 configuration: Mapping | None = None) -> dict[str, Path]:
+    """Write report.html, report.md, metrics.json and the two CSVs into out_dir; return their paths.
+
+    configuration: what produced the results (profile, seeds, epochs, versions, ...), shown first in
+    both pages and kept in metrics.json under "configuration", beside "claims" (`_comparisons`).
+    """
     grid = _grid(results)
     tables = _tables(grid)
+    configuration = dict(configuration or {})
+    comparisons = _comparisons(grid)
     out_dir = Path(out_dir)
     paths = {name: out_dir / name for name in
              ("report.html", "report.md", "metrics.json", "errors_by_length.csv", "errors_by_speed.csv")}
-    _write_text(paths["report.html"], _html(title, dataset, tables, _figures(grid)))
-    _write_text(paths["report.md"], _markdown(title, dataset, tables))
-    _write_text(paths["metrics.json"], json.dumps(_metrics(grid), indent=2, ensure_ascii=False) + "\n")
+    _write_text(paths["report.html"], _html(title, dataset, tables, _figures(grid), configuration, comparisons))
+    _write_text(paths["report.md"], _markdown(title, dataset, tables, configuration, comparisons))
+    metrics = {"configuration": configuration, **_metrics(grid), "claims": comparisons}
+    _write_text(paths["metrics.json"], json.dumps(metrics, indent=2, ensure_ascii=False, default=str) + "\n")
     _write_csv(paths["errors_by_length.csv"], LENGTH_FIELDS, _curve_rows(grid, "per_length", "length_m"))
     _write_csv(paths["errors_by_speed.csv"], SPEED_FIELDS, _curve_rows(grid, "per_speed", "speed_kmh"))
     return paths

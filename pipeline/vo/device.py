@@ -36,3 +36,8 @@ def cpu_has_native_bf16() -> bool:
     except OSError:
         return False
     return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def precision_name(dtype: torch.dtype | None) -> str:
+    """The name a run records for its compute type: float32 without autocast, else bfloat16 / float16."""
+    return "float32" if dtype is None else str(dtype).removeprefix("torch.")

@@ -19,7 +19,7 @@ from pipeline.datasets.kitti import write_poses
 from pipeline.errors import InputError
 from pipeline.models import build_model
 from pipeline.vo.checkpoints import load_checkpoint
-from pipeline.vo.device import autocast_dtype
+from pipeline.vo.device import autocast_dtype, precision_name
 from pipeline.vo.loader import Chunk, ChunkLoader, batch_transform, open_sources
 
 
@@ -53,6 +53,22 @@ class Predictor:
         facts = {k: v for k, v in state.items() if k not in ("model", "optimizer", "scaler", "rng")}
         return cls(model, facts, os.fspath(checkpoint))
 
+    @property
+    def device(self) -> torch.device:
+        return next(self.model.parameters()).device
+
+    @property
+    def autocast(self) -> torch.dtype | None:
+        """The compute type of inference: the training's own rule (mixed precision where the device computes
+        half precision natively, if the run trained with amp)."""
+        return autocast_dtype(self.device) if self.state.get("config", {}).get("amp", True) else None
+
+    def provenance(self) -> dict:
+        """Where and in which precision the network trained (as its checkpoint records) and predicts now."""
+        return {"train": {"device": self.state.get("device", "unrecorded"),
+                          "precision": self.state.get("precision", "unrecorded")},
+                "predict": {"device": self.device.type, "precision": precision_name(self.autocast)}}
+
     def targets(self, store: str, group: str, batch_size: int = 64) -> np.ndarray:
         """Predicted targets (N, 6|7) float64 of the N pairs of `store`/`group`, in pair order."""
         return self._targets(self._open(store, group), batch_size)
@@ -82,8 +98,7 @@ class Predictor:
         chunks = [Chunk(0, start, stop) for start, stop in source.chunk_bounds()]
         state = self.state
         transform = batch_transform(state["encoding"], state["flow_scale"], "euler", state["color_max_norm"])
-        device = next(self.model.parameters()).device
-        amp = autocast_dtype(device) if state.get("config", {}).get("amp", True) else None
+        device, amp = self.device, self.autocast
         out = [np.zeros((0, state["output_size"]))]
         # The precision the network trained in: bfloat16 convolutions make LS-VO inference 2x faster on a CPU.
         with torch.inference_mode(), torch.autocast(device.type, dtype=amp, enabled=amp is not None):

@@ -25,11 +25,25 @@ from pipeline.models import Arch, Encoding, build_model, input_channels
 from pipeline.models.losses import FlowLoss, PoseLoss, total_loss
 from pipeline.schedule import learning_rate, set_learning_rate
 from pipeline.vo.checkpoints import (
-    CHECKPOINT_FORMAT, CHECKPOINT_NAME, LOG_NAME, load_checkpoint, rng_states, save_checkpoint, set_rng_states,
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_NAME,
+    LOG_NAME,
+    load_checkpoint,
+    rng_states,
+    save_checkpoint,
+    set_rng_states,
     write_log,
 )
-from pipeline.vo.device import autocast_dtype, physical_cores
-from pipeline.vo.loader import Batch, ChunkLoader, batch_transform, data_identity, open_sources, split_chunks, target_statistics
+from pipeline.vo.device import autocast_dtype, physical_cores, precision_name
+from pipeline.vo.loader import (
+    Batch,
+    ChunkLoader,
+    batch_transform,
+    data_identity,
+    open_sources,
+    split_chunks,
+    target_statistics,
+)
 
 log = logging.getLogger(__name__)
 
@@ -174,6 +188,7 @@ def train(
                 "output_size": output_size, "encoding": config.encoding, "flow_scale": config.flow_scale,
                 "color_max_norm": config.color_max_norm,
                 "rotation": config.rotation, "config": dataclasses.asdict(config), "config_hash": digest,
+                "device": device_.type, "precision": precision_name(amp),
                 "sources": [list(s) for s in sources], "epoch": epoch + 1, "history": history,
                 "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
                 "rng": rng_states(),
