@@ -439,6 +439,8 @@ stages:
       - stages/evaluate.py
       - stages/common.py
       - pipeline/evaluation/kitti_metric.py
+      - pipeline/evaluation/trajectory.py
+      - pipeline/evaluation/odometry_io.py
       - pipeline/evaluation/ground_truth.py
       - pipeline/frames.py
       - pipeline/variants.py

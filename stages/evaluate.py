@@ -12,7 +12,8 @@ import json
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_truth
-from pipeline.evaluation.kitti_metric import evaluate_sequences, write_evaluation
+from pipeline.evaluation.kitti_metric import evaluate_sequences
+from pipeline.evaluation.odometry_io import write_evaluation
 from pipeline.frames import FrameStore
 from pipeline.io import atomic_path
 from pipeline.variants import step_of
@@ -35,7 +36,7 @@ def run(params: Params) -> None:
                     tmp.write_text(json.dumps({"failed": True, "reason": reasons}, indent=1) + "\n")
                 continue
             evaluation = evaluate_sequences(read_trajectories(item.predictions, gt[item.variant], item.variant),
-                                            mode=params.evaluate.mode, fps=fps / step_of(item.variant))
+                                            mode=params.evaluate.mode, fps=fps, step=step_of(item.variant))
             write_evaluation(target, evaluation)
             log.info("%-26s %-7s t %6s %%  r %s deg/m  (%d segments)", item.predictions.name, item.variant,
                      _fmt(evaluation["t_err_pct"], 2), _fmt(evaluation["r_err_deg_per_m"], 4), evaluation["segments"])

@@ -9,7 +9,7 @@ from pathlib import Path
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_truth
-from pipeline.evaluation.kitti_metric import read_evaluation
+from pipeline.evaluation.odometry_io import read_evaluation
 from pipeline.evaluation.report import FAIL, RunResult, build_report
 from pipeline.io import sha256_file
 from pipeline.versions import library_versions

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,10 +11,9 @@ import pytest
 from pipeline.datasets.kitti import write_poses
 from pipeline.errors import InputError
 from pipeline.evaluation import kitti_metric as km
-from pipeline.evaluation.trivial import constant_velocity, zero_motion
+from pipeline.evaluation import odometry_io
 from pipeline.geometry import pair_targets
-
-REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "kitti_trajectories"
+from pipeline.references.trivial import constant_velocity, zero_motion
 
 
 def straight(n: int, step: float = 1.0) -> np.ndarray:
@@ -47,10 +45,9 @@ def planar_curve(n: int = 1300, step: float = 0.9) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def orbslam_00():
-    if not (REFERENCE / "00_gt.txt").is_file():
-        pytest.skip("shared/reference/kitti_trajectories not present")
-    return km.load_pairs(REFERENCE / "00_gt.txt", REFERENCE / "00_orbslam2.txt")
+def orbslam_00(reference):
+    folder = reference / "kitti_trajectories"
+    return odometry_io.load_pairs(folder / "00_gt.txt", folder / "00_orbslam2.txt")
 
 
 def test_devkit_mode_reproduces_published_digits(orbslam_00):
@@ -74,11 +71,10 @@ def test_float64_mode_within_1e4_of_devkit(orbslam_00):
     assert [r["length_m"] for r in clean["per_length"]] == [r["length_m"] for r in devkit["per_length"]]
 
 
-def test_real_sequences_pool_segments_not_means():
-    if not (REFERENCE / "09_gt.txt").is_file():
-        pytest.skip("shared/reference/kitti_trajectories not present")
+def test_real_sequences_pool_segments_and_average_sequences(reference):
+    folder = reference / "kitti_trajectories"
     pairs = {
-        name: km.load_pairs(REFERENCE / f"{name}_gt.txt", REFERENCE / f"{name}_vo_example.txt")[f"{name}_gt"]
+        name: odometry_io.load_pairs(folder / f"{name}_gt.txt", folder / f"{name}_vo_example.txt")[f"{name}_gt"]
         for name in ("09", "10")
     }
     result = km.evaluate_sequences(pairs, mode="float64")
@@ -87,7 +83,13 @@ def test_real_sequences_pool_segments_not_means():
     assert n09 > 0 and n10 > 0 and result["segments"] == n09 + n10
     pooled = (n09 * seqs["09"]["t_err_pct"] + n10 * seqs["10"]["t_err_pct"]) / (n09 + n10)
     assert result["t_err_pct"] == pytest.approx(pooled, rel=1e-12)
-    assert result["t_err_pct"] != pytest.approx((seqs["09"]["t_err_pct"] + seqs["10"]["t_err_pct"]) / 2, rel=1e-6)
+    mean = (seqs["09"]["t_err_pct"] + seqs["10"]["t_err_pct"]) / 2
+    assert result["t_err_pct"] != pytest.approx(mean, rel=1e-6)
+    assert result["average"] == km.POOLED
+    assert result["sequence_mean"]["average"] == km.SEQUENCE_MEAN and result["sequence_mean"]["sequences"] == 2
+    assert result["sequence_mean"]["t_err_pct"] == pytest.approx(mean, rel=1e-12)
+    assert result["sequence_mean"]["r_err_deg_per_m"] == pytest.approx(
+        (seqs["09"]["r_err_deg_per_m"] + seqs["10"]["r_err_deg_per_m"]) / 2, rel=1e-12)
 
 
 # ---- hand-made exact cases ---------------------------------------------------------------------
@@ -218,6 +220,19 @@ def test_secondary_metrics():
     assert result["rpe_t_rmse_m"] == pytest.approx(0.5 * np.sqrt(np.mean(moves**2)))
 
 
+def test_report_numbers_of_degenerate_fits_are_none():
+    """A straight drive (collinear positions) has no unique SE(3)/Sim(3) fit: those ATEs are None, the rest stay."""
+    gt = straight(300)
+    est = gt.copy()
+    est[:, :3, 3] *= 1.1
+    result = km.evaluate_sequences({"00": (gt, est)})
+    assert result["ate_se3_rmse_m"] is None and result["ate_sim3_rmse_m"] is None
+    assert result["ate_unaligned_rmse_m"] == pytest.approx(0.1 * np.sqrt(np.mean(np.arange(300.0) ** 2)), rel=1e-12)
+    assert result["rpe_t_rmse_m"] == pytest.approx(0.1, rel=1e-12)
+    with pytest.raises(InputError, match="^sequence 00: se3 alignment on 300 poses is degenerate: collinear"):
+        km.evaluate_sequences({"00": (gt, est)}, align="se3")
+
+
 def test_result_fields_and_table():
     gt = planar_curve()
     result = km.evaluate_sequences({"07": (gt, gt), "03": (straight(50), straight(50))}, mode="devkit")
@@ -226,22 +241,27 @@ def test_result_fields_and_table():
     assert list(result["sequences"]) == ["03", "07"]
     assert set(result["per_length"][0]) == {"length_m", "segments", "t_err_pct", "r_err_deg_per_m"}
     assert set(result["per_speed"][0]) == {"speed_kmh", "segments", "t_err_pct", "r_err_deg_per_m"}
-    lines = km.format_table(result).splitlines()
-    assert lines[2].split()[:2] == ["03", "0"] and lines[2].split()[2] == "-"
-    assert lines[-2].split()[:3] == ["all", str(result["segments"]), "0.0000"]
+    lines = odometry_io.format_table(result).splitlines()
+    assert lines[0] == ("KITTI odometry: alignment none; mode devkit; 10 Hz, step 1 "
+                        "(a segment starts every 10 frames); lengths 100..800 m")
+    assert lines[3].split()[:3] == ["03", "0", "-"]
+    assert lines[4].split()[:3] == ["07", str(result["segments"]), "0.0000"]
+    assert lines[-3].split()[:3] == ["pooled", str(result["segments"]), "0.0000"]
+    assert lines[-2].split()[:3] == ["seq-mean", "1", "0.0000"]  # 03 has no segment: one sequence averaged
+    assert lines[-1].endswith("every number after alignment none")
 
 
 def test_pose_count_mismatch_and_unmatched_names(tmp_path):
     write_poses(tmp_path / "gt" / "00.txt", straight(20))
     write_poses(tmp_path / "est" / "00.txt", straight(19))
     with pytest.raises(InputError, match=r"est/00.txt: 19 poses, but .*gt/00.txt has 20"):
-        km.load_pairs(tmp_path / "gt", tmp_path / "est")
+        odometry_io.load_pairs(tmp_path / "gt", tmp_path / "est")
     write_poses(tmp_path / "est" / "00.txt", straight(20))
     write_poses(tmp_path / "est" / "05.txt", straight(20))
     with pytest.raises(InputError, match="without ground truth.*05"):
-        km.load_pairs(tmp_path / "gt", tmp_path / "est")
+        odometry_io.load_pairs(tmp_path / "gt", tmp_path / "est")
     (tmp_path / "est" / "05.txt").unlink()
-    pairs = km.load_pairs(tmp_path / "gt", tmp_path / "est")
+    pairs = odometry_io.load_pairs(tmp_path / "gt", tmp_path / "est")
     assert list(pairs) == ["00"] and pairs["00"][0].shape == (20, 4, 4)
     with pytest.raises(InputError, match="sequence 00: pose count mismatch: 20 ground-truth poses, 19"):
         km.evaluate_sequences({"00": (straight(20), straight(19))})
@@ -249,15 +269,19 @@ def test_pose_count_mismatch_and_unmatched_names(tmp_path):
     diverged[7, 0, 3] = np.nan
     with pytest.raises(InputError, match="estimated poses contain non-finite values .first at pose 7"):
         km.evaluate_sequences({"00": (straight(20), diverged)})
+    sheared = straight(20)
+    sheared[4, 0, 1] = 0.1
+    with pytest.raises(InputError, match="^sequence 00: estimated pose 4 has a non-rigid rotation$"):
+        km.evaluate_sequences({"00": (straight(20), sheared)})
 
 
 def test_evaluation_json_round_trip(tmp_path):
     result = km.evaluate_sequences({"00": (planar_curve(), planar_curve())})
-    km.write_evaluation(tmp_path / "e.json", result)
-    assert km.read_evaluation(tmp_path / "e.json") == json.loads(json.dumps(result))
+    odometry_io.write_evaluation(tmp_path / "e.json", result)
+    assert odometry_io.read_evaluation(tmp_path / "e.json") == json.loads(json.dumps(result))
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(InputError, match="bad.json: not valid JSON"):
-        km.read_evaluation(tmp_path / "bad.json")
+        odometry_io.read_evaluation(tmp_path / "bad.json")
 
 
 # ---- trivial references ------------------------------------------------------------------------

@@ -1,18 +1,28 @@
-"""The KITTI odometry metric, as the official devkit (``evaluate_odometry.cpp``) computes it.
+"""The KITTI odometry metric, as the official devkit (``evaluate_odometry.cpp``) computes it, with ATE and RPE.
 
-Poses are camera-to-world (N, 4, 4) (or (N, 3, 4)); no alignment and no scale correction.
+Poses are camera-to-world (N, 4, 4) (or (N, 3, 4)). The defaults are the devkit's rules: no
+alignment, 10 Hz, a segment start every 10th frame, lengths 100, 200, ..., 800 m.
 
 * Distance ``d_k`` is cumulative path length along the ground truth only.
-* Segments start at every 10th frame ``a``; for each nominal length ``L`` in 100, 200, ..., 800 m the
-  segment ends at the first frame ``b`` with ``d_b > d_a + L`` (strict). No such frame: skipped.
+* Segments start at every ``start_spacing(step)``-th frame ``a`` (the devkit: every 10th); for each
+  nominal length ``L`` (``LENGTHS_M`` unless given) the segment ends at the first frame ``b`` with
+  ``d_b > d_a + L`` (strict). No such frame: skipped.
 * Error pose ``E = inv(inv(Est_a) Est_b) @ (inv(GT_a) GT_b)``;
   ``r = acos(clamp((trace(R_E) - 1) / 2, -1, 1)) / L`` (rad/m), ``t = ||t_E|| / L`` (m/m).
-* Speed ``v = L / (dt (b - a + 1))`` with ``dt = 1 / fps`` (the devkit hard-codes 0.1 s).
-* Headline numbers: plain mean over all segments of all sequences pooled. Per-length rows
-  (``|len - L| < 1``) and per-speed rows (bins 2, 4, ..., 24 m/s, ``|v - s| < 2``, overlapping) exist
-  only with at least 3 segments (the devkit's ``num > 2.5``).
+* Speed ``v = L / (dt (b - a + 1))`` with ``dt = step / fps`` (the devkit hard-codes 0.1 s).
+* Headline numbers, two averages, both in the result and labelled there:
+  *pooled*: plain mean over all segments of all sequences (the devkit's, the top-level
+  ``t_err_pct`` / ``r_err_*``); *sequence mean*: mean over sequences of each sequence's pooled error
+  (``sequence_mean``; sequences without a segment left out). Per-length rows (``|len - L| < 1``) and
+  per-speed rows (bins 2, 4, ..., 24 m/s, ``|v - s| < 2``, overlapping) exist only with at least 3
+  segments (the devkit's ``num > 2.5``).
 
-Two arithmetic modes:
+Frame step: ``step = k`` says the sequences keep every k-th frame of a recording at ``fps`` (the
+pipeline's d2: k = 2). The devkit's start spacing of 10 frames at 10 Hz is 1 s of driving, so a
+kept sequence starts a segment every ``max(1, round(10 / k))`` kept frames (k = 2: every 5th,
+the devkit's own start frames 0, 10, 20, ... of the recording), and a kept frame lasts k / fps s.
+
+Two arithmetic modes for the KITTI metric:
 
 * ``"float64"``: everything in double precision (numpy's pairwise sums).
 * ``"devkit"``: the devkit's own mix. Its ``Matrix`` class is double (``typedef double FLOAT`` in
@@ -21,35 +31,56 @@ Two arithmetic modes:
   ``acos``, ``||t_E||``, the division by L, speeds, and the sequential sums behind every mean.
   This reproduces the devkit's printed digits and segment counts.
 
-Secondary numbers (always float64, clearly not the KITTI metric): per-frame relative pose RMSE
-between consecutive poses, and ATE (position RMSE) without alignment, and after SE(3) / Sim(3)
-Umeyama alignment.
+Alignment (``align``: none | scale | se3 | sim3, on the first ``align_frames`` poses, then
+optionally ``align_origin``; see ``pipeline.evaluation.trajectory``) is applied to the estimate of
+each sequence alone, before every metric: KITTI t/r, ATE and RPE. It is recorded in the result
+(``align``) and the similarity applied per sequence (``sequences[name]["alignment"]``).
+
+ATE and RPE (always float64, computed by evo; ``pipeline.evaluation.trajectory``): ``ate`` and
+``rpe`` = {"frames": RPE at ``rpe_delta_frames`` frames, "metres": at ``rpe_delta_m`` metres of
+ground-truth path}, each {"t": stats (m), "r": stats (deg)}; stats =
+``trajectory.error_statistics`` (count, rmse, mean, median, std, min, max). Pooled entries use the
+errors of all sequences together.
+
+The report's fixed secondary numbers (``frame_errors`` / ``secondary_metrics``, float64, from the
+estimate as given, whatever ``align`` is): RMSE of the relative pose errors of consecutive poses
+(``rpe_t_rmse_m``, ``rpe_r_rmse_deg``) and ATE RMSE without alignment and after SE(3) / Sim(3)
+Umeyama alignment (``ate_unaligned_rmse_m``, ``ate_se3_rmse_m``, ``ate_sim3_rmse_m``; None where the
+fit is degenerate, e.g. a zero-motion estimate or a straight drive).
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from pipeline.datasets.kitti import read_poses
 from pipeline.errors import InputError
+from pipeline.evaluation.trajectory import (
+    Method,
+    align_trajectory,
+    ate_errors,
+    error_statistics,
+    first_non_rigid,
+    projected_rotations,
+    rpe_errors,
+)
 from pipeline.geometry import to_homogeneous
-from pipeline.io import atomic_path
 
 Mode = Literal["float64", "devkit"]
-Alignment = Literal["none", "se3", "sim3"]
 MODES: tuple[str, ...] = ("float64", "devkit")
 LENGTHS_M: tuple[float, ...] = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
 SPEEDS_MPS: tuple[float, ...] = tuple(float(s) for s in range(2, 25, 2))
 STEP_FRAMES = 10
 MIN_SEGMENTS = 3
 RAD_TO_DEG = 180.0 / math.pi
+POOLED = "pooled: mean over all segments of all sequences (the devkit's average)"
+SEQUENCE_MEAN = "mean over sequences of each sequence's pooled error (sequences without segments left out)"
+
+Bin = tuple[float, int, float, float]  # (bin centre, segments, mean t (m/m), mean r (rad/m))
 
 
 @dataclass(frozen=True)
@@ -72,20 +103,55 @@ class SegmentErrors:
         return len(self.first)
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """Everything ``evaluate_detailed`` computed.
+
+    result: the JSON-able dict (``evaluate_sequences``' return value); aligned: {name: (gt (N, 4, 4),
+    aligned estimate (N, 4, 4))}; segments: {name: SegmentErrors} (the devkit's per-segment rows).
+    """
+
+    result: dict
+    aligned: dict[str, tuple[np.ndarray, np.ndarray]]
+    segments: dict[str, SegmentErrors]
+
+
 def _check_mode(mode: str) -> None:
     if mode not in MODES:
         raise ValueError(f"unknown metric mode {mode!r} (choose from {', '.join(MODES)})")
+
+
+def _check_lengths(lengths: Sequence[float]) -> tuple[float, ...]:
+    lengths = tuple(float(length) for length in lengths)
+    if not lengths or not all(math.isfinite(length) and length > 0 for length in lengths):
+        raise ValueError(f"segment lengths must be positive metres, got {list(lengths)}")
+    return lengths
 
 
 def _check_pair(gt: np.ndarray, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     gt, est = to_homogeneous(gt), to_homogeneous(est)
     if gt.ndim != 3 or est.ndim != 3 or len(gt) != len(est):
         raise InputError(f"pose count mismatch: {len(gt)} ground-truth poses, {len(est)} estimated poses")
+    if not len(gt):
+        raise InputError("no poses")
     for name, poses in (("ground-truth", gt), ("estimated", est)):
         finite = np.isfinite(poses).all(axis=(1, 2))
         if not finite.all():
             raise InputError(f"{name} poses contain non-finite values (first at pose {np.argmin(finite)})")
+        if (bad := first_non_rigid(poses)) is not None:
+            raise InputError(f"{name} pose {bad} has a non-rigid rotation")
     return gt, est
+
+
+def start_spacing(step: int) -> int:
+    """Kept frames between segment starts for sequences keeping every `step`-th frame.
+
+    ``max(1, round(STEP_FRAMES / step))``: the devkit's 10 frames (1 s at 10 Hz) for step 1, 5 for
+    step 2 (the devkit's start frames of the full recording), 1 from step 20 on.
+    """
+    if step < 1:
+        raise ValueError(f"step must be at least 1, got {step}")
+    return max(1, round(STEP_FRAMES / step))
 
 
 def trajectory_distances(gt: np.ndarray, mode: Mode = "float64") -> np.ndarray:
@@ -104,17 +170,25 @@ def trajectory_distances(gt: np.ndarray, mode: Mode = "float64") -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(delta, axis=1))])
 
 
-def segment_errors(gt: np.ndarray, est: np.ndarray, mode: Mode = "float64", fps: float = 10.0) -> SegmentErrors:
+def segment_errors(
+    gt: np.ndarray,
+    est: np.ndarray,
+    mode: Mode = "float64",
+    fps: float = 10.0,
+    *,
+    step: int = 1,
+    lengths: Sequence[float] = LENGTHS_M,
+) -> SegmentErrors:
     """KITTI segment errors of one sequence: gt, est (N, 3|4, 4) camera-to-world -> SegmentErrors.
 
-    See the module docstring for the formulas. fps only changes the speeds.
+    See the module docstring for the formulas; fps and step set the speeds, step the start spacing.
     """
     _check_mode(mode)
     gt, est = _check_pair(gt, est)
     real = np.float32 if mode == "devkit" else np.float64
     dist = trajectory_distances(gt, mode)
-    starts = np.arange(0, len(gt), STEP_FRAMES)
-    lengths = np.asarray(LENGTHS_M, dtype=real)
+    starts = np.arange(0, len(gt), start_spacing(step))
+    lengths = np.asarray(_check_lengths(lengths), dtype=real)
     # First frame b with d_b > d_a + L: dist is non-decreasing, so a right-sided search finds it.
     threshold = dist[starts][:, None] + lengths[None, :]
     last = np.searchsorted(dist, threshold.ravel(), side="right").reshape(threshold.shape)
@@ -136,7 +210,7 @@ def segment_errors(gt: np.ndarray, est: np.ndarray, mode: Mode = "float64", fps:
     t = error[:, :3, 3].astype(real)
     t_err = np.sqrt(t[:, 0] * t[:, 0] + t[:, 1] * t[:, 1] + t[:, 2] * t[:, 2]) / length
     frames = (last - first + 1).astype(np.float64)
-    speed = (length.astype(np.float64) / ((1.0 / fps) * frames)).astype(real)
+    speed = (length.astype(np.float64) / ((step / fps) * frames)).astype(real)
     return SegmentErrors(first, last, length, t_err, r_err, speed, mode)
 
 
@@ -148,16 +222,8 @@ def _mean(values: np.ndarray, mode: str) -> float:
     return float(np.mean(values))
 
 
-def _row(errors: SegmentErrors, mask: np.ndarray) -> dict | None:
-    """Means of the selected segments, or None below MIN_SEGMENTS."""
-    if mask.sum() < MIN_SEGMENTS:
-        return None
-    t = _mean(errors.t_err[mask], errors.mode)
-    r = _mean(errors.r_err[mask], errors.mode)
-    return {"segments": int(mask.sum()), "t_err_pct": 100.0 * t, "r_err_deg_per_m": RAD_TO_DEG * r}
-
-
-def _concatenate(errors: Sequence[SegmentErrors]) -> SegmentErrors:
+def pool_segments(*errors: SegmentErrors) -> SegmentErrors:
+    """Concatenate the segment errors of several sequences (in the given order), one mode only."""
     modes = {e.mode for e in errors}
     if not errors:
         raise ValueError("nothing to pool: give at least one SegmentErrors")
@@ -167,71 +233,100 @@ def _concatenate(errors: Sequence[SegmentErrors]) -> SegmentErrors:
     return SegmentErrors(*(np.concatenate([getattr(e, f) for e in errors]) for f in fields), mode=modes.pop())
 
 
-def summarize(*errors: SegmentErrors) -> dict:
+def segment_means(errors: SegmentErrors) -> tuple[float, float]:
+    """(mean t_err (m/m), mean r_err (rad/m)) over all segments (at least one), the devkit's stats."""
+    return _mean(errors.t_err, errors.mode), _mean(errors.r_err, errors.mode)
+
+
+def _bins(errors: SegmentErrors, values: np.ndarray, centres: Sequence[float], half_width: float) -> list[Bin]:
+    real = values.dtype.type
+    rows = []
+    for centre in centres:
+        mask = np.abs(values - real(centre)) < half_width
+        if mask.sum() >= MIN_SEGMENTS:
+            t, r = _mean(errors.t_err[mask], errors.mode), _mean(errors.r_err[mask], errors.mode)
+            rows.append((float(centre), int(mask.sum()), t, r))
+    return rows
+
+
+def length_bins(errors: SegmentErrors, lengths: Sequence[float] = LENGTHS_M) -> list[Bin]:
+    """Devkit per-length rows: segments with ``|len - L| < 1`` m, only bins with >= 3 segments."""
+    return _bins(errors, errors.length, lengths, 1.0)
+
+
+def speed_bins(errors: SegmentErrors) -> list[Bin]:
+    """Devkit per-speed rows: segments with ``|v - s| < 2`` m/s, s = 2, 4, ..., 24 (centres in m/s)."""
+    return _bins(errors, errors.speed, SPEEDS_MPS, 2.0)
+
+
+def _bin_row(segments: int, t: float, r: float) -> dict:
+    return {"segments": segments, "t_err_pct": 100.0 * t, "r_err_deg_per_m": RAD_TO_DEG * r}
+
+
+def summarize(*errors: SegmentErrors, lengths: Sequence[float] = LENGTHS_M) -> dict:
     """Pool segment errors (in the given order) into the KITTI summary.
 
     Returns {"segments", "t_err_pct", "r_err_deg_per_m", "r_err_rad_per_m", "per_length": [...],
     "per_speed": [...]}: t_err_pct = 100 mean(t_err), r_err_* = mean(r_err) in deg/m and rad/m;
-    per_length rows {"length_m", "segments", "t_err_pct", "r_err_deg_per_m"} for segments with
-    |len - L| < 1, per_speed rows {"speed_kmh", ...} for |v - s| < 2 m/s, s = 2, 4, ..., 24 (speed_kmh
-    = 3.6 s); rows with under 3 segments are left out. No segment at all: the means are None.
+    per_length rows {"length_m", "segments", "t_err_pct", "r_err_deg_per_m"} (``length_bins``),
+    per_speed rows {"speed_kmh", ...} (``speed_bins``, speed_kmh = 3.6 s); rows with under 3
+    segments are left out. No segment at all: the means are None.
     """
-    pooled = _concatenate(errors)
+    pooled = pool_segments(*errors)
     out: dict = {"segments": len(pooled), "t_err_pct": None, "r_err_deg_per_m": None, "r_err_rad_per_m": None}
     if len(pooled):
-        r = _mean(pooled.r_err, pooled.mode)
-        t = _mean(pooled.t_err, pooled.mode)
+        t, r = segment_means(pooled)
         out.update(t_err_pct=100.0 * t, r_err_deg_per_m=RAD_TO_DEG * r, r_err_rad_per_m=r)
-    real = pooled.length.dtype.type
-    out["per_length"] = [
-        {"length_m": length, **row}
-        for length in LENGTHS_M
-        if (row := _row(pooled, np.abs(pooled.length - real(length)) < 1.0)) is not None
-    ]
-    out["per_speed"] = [
-        {"speed_kmh": 3.6 * speed, **row}
-        for speed in SPEEDS_MPS
-        if (row := _row(pooled, np.abs(pooled.speed - real(speed)) < 2.0)) is not None
-    ]
+    out["per_length"] = [{"length_m": length, **_bin_row(n, t, r)} for length, n, t, r in length_bins(pooled, lengths)]
+    out["per_speed"] = [{"speed_kmh": 3.6 * speed, **_bin_row(n, t, r)} for speed, n, t, r in speed_bins(pooled)]
     return out
 
 
-def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool) -> tuple[np.ndarray, np.ndarray, float]:
-    """Least-squares similarity (Umeyama 1991): target ~ s R source + t for (N, 3) point sets.
+def sequence_mean(entries: Sequence[Mapping]) -> dict:
+    """Mean of per-sequence KITTI errors (summarize dicts), sequences without segments left out.
 
-    Returns R (3, 3), t (3,), s (1 when with_scale is False; 1 too when source has no spread).
+    Returns {"average": SEQUENCE_MEAN, "sequences": k, "t_err_pct", "r_err_deg_per_m",
+    "r_err_rad_per_m"}: each the plain float64 mean of the k per-sequence values (None for k = 0).
     """
-    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-    src, dst = source - mu_s, target - mu_t
-    u, d, vt = np.linalg.svd(dst.T @ src / len(source))
-    sign = np.diag([1.0, 1.0, np.sign(np.linalg.det(u) * np.linalg.det(vt)) or 1.0])
-    rot = u @ sign @ vt
-    variance = float(np.mean(np.sum(src * src, axis=1)))
-    scale = float(np.trace(np.diag(d) @ sign) / variance) if with_scale and variance > 0 else 1.0
-    return rot, mu_t - scale * rot @ mu_s, scale
-
-
-def position_errors(gt: np.ndarray, est: np.ndarray, align: Alignment = "none") -> np.ndarray:
-    """(N,) ||p_gt - p_est|| in metres, with est's positions optionally aligned first (SE(3) or Sim(3))."""
-    gt, est = _check_pair(gt, est)
-    p_gt, p_est = gt[:, :3, 3], est[:, :3, 3]
-    if align != "none":
-        rot, trans, scale = umeyama(p_est, p_gt, with_scale=align == "sim3")
-        p_est = scale * p_est @ rot.T + trans
-    return np.linalg.norm(p_gt - p_est, axis=1)
+    scored = [entry for entry in entries if entry["segments"]]
+    out: dict = {"average": SEQUENCE_MEAN, "sequences": len(scored)}
+    for key in ("t_err_pct", "r_err_deg_per_m", "r_err_rad_per_m"):
+        out[key] = float(np.mean([entry[key] for entry in scored])) if scored else None
+    return out
 
 
 def relative_pose_errors(gt: np.ndarray, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame relative pose errors of consecutive poses: (N-1,) translation (m), (N-1,) rotation (deg).
+    """Relative pose errors of consecutive poses (evo's RPE, delta 1 frame): (N-1,) translation (m), rotation (deg).
 
-    E_k = inv(inv(Est_k) Est_{k+1}) (inv(GT_k) GT_{k+1}); ||t_E|| and acos((trace R_E - 1) / 2).
+    E_k = inv(inv(GT_k) GT_{k+1}) (inv(Est_k) Est_{k+1}); ||t_E|| and the rotation angle of R_E.
     """
     gt, est = _check_pair(gt, est)
-    motion_gt = np.linalg.inv(gt[:-1]) @ gt[1:]
-    motion_est = np.linalg.inv(est[:-1]) @ est[1:]
-    error = np.linalg.inv(motion_est) @ motion_gt
-    cos = 0.5 * (np.trace(error[:, :3, :3], axis1=1, axis2=2) - 1.0)
-    return np.linalg.norm(error[:, :3, 3], axis=1), RAD_TO_DEG * np.arccos(np.clip(cos, -1.0, 1.0))
+    return rpe_errors(gt, est, 1, "frames")
+
+
+def _aligned_ate(gt: np.ndarray, est: np.ndarray, method: Method) -> np.ndarray:
+    """(N,) ATE after a fixed alignment of all poses; empty when the fit is degenerate."""
+    try:
+        return ate_errors(gt, align_trajectory(gt, est, method)[0])
+    except InputError:
+        return np.zeros(0)
+
+
+def frame_errors(
+    gt: np.ndarray, est: np.ndarray, consecutive: tuple[np.ndarray, np.ndarray] | None = None
+) -> dict[str, np.ndarray]:
+    """Float64 per-frame errors of one sequence behind the report's secondary numbers, keyed by their name.
+
+    rpe_t_rmse_m / rpe_r_rmse_deg: relative pose errors of consecutive poses (N-1,) (`consecutive`:
+    ``rpe_errors(gt, est, 1, "frames")`` already computed, evo's rotation angles are slow);
+    ate_unaligned_rmse_m: position errors (N,) with NO alignment (both trajectories as given);
+    ate_se3_rmse_m / ate_sim3_rmse_m: after evo's Umeyama SE(3) / Sim(3) alignment of est onto gt
+    ((N,), or (0,) where the fit is degenerate).
+    """
+    gt, est = _check_pair(gt, est)
+    rpe_t, rpe_r = consecutive or rpe_errors(gt, est, 1, "frames")
+    return {"rpe_t_rmse_m": rpe_t, "rpe_r_rmse_deg": rpe_r, "ate_unaligned_rmse_m": ate_errors(gt, est),
+            "ate_se3_rmse_m": _aligned_ate(gt, est, "se3"), "ate_sim3_rmse_m": _aligned_ate(gt, est, "sim3")}
 
 
 def _rmse(values: Sequence[np.ndarray]) -> float | None:
@@ -239,115 +334,115 @@ def _rmse(values: Sequence[np.ndarray]) -> float | None:
     return float(np.sqrt(np.mean(joined**2))) if len(joined) else None
 
 
-def frame_errors(gt: np.ndarray, est: np.ndarray) -> dict[str, np.ndarray]:
-    """Float64 per-frame errors of one sequence behind the secondary numbers, keyed by their name.
-
-    rpe_t_rmse_m / rpe_r_rmse_deg: relative pose errors of consecutive poses (N-1,);
-    ate_unaligned_rmse_m: position errors (N,) with NO alignment (both trajectories as given);
-    ate_se3_rmse_m / ate_sim3_rmse_m: after Umeyama SE(3) / Sim(3) alignment of est onto gt.
-    """
-    rpe_t, rpe_r = relative_pose_errors(gt, est)
-    errors = {"rpe_t_rmse_m": rpe_t, "rpe_r_rmse_deg": rpe_r}
-    for align, key in (("none", "ate_unaligned_rmse_m"), ("se3", "ate_se3_rmse_m"), ("sim3", "ate_sim3_rmse_m")):
-        errors[key] = position_errors(gt, est, align)
-    return errors
-
-
 def secondary_metrics(*errors: dict[str, np.ndarray]) -> dict[str, float | None]:
     """RMSE of each frame_errors entry over all frames of the given sequences (each aligned alone)."""
     return {key: _rmse([e[key] for e in errors]) for key in errors[0]}
 
 
-def evaluate_sequences(
-    pairs: Mapping[str, tuple[np.ndarray, np.ndarray]], mode: Mode = "float64", fps: float = 10.0
-) -> dict:
-    """Evaluate {name: (gt, est)} trajectories; pooled in sorted name order (the devkit's 00..21).
+@dataclass(frozen=True)
+class _Sequence:
+    """One sequence's errors: KITTI segments, ATE (N,), RPE (t, r) at the frame and metre deltas, report errors."""
 
-    Returns {"mode", "fps", "segments", "t_err_pct", "r_err_deg_per_m", "r_err_rad_per_m",
-    "per_length", "per_speed", secondary metrics..., "sequences": {name: {same fields}}} (see
-    summarize and frame_errors). A sequence under 100 m has segments 0 and None means.
+    segments: SegmentErrors
+    ate: np.ndarray
+    rpe_frames: tuple[np.ndarray, np.ndarray]
+    rpe_metres: tuple[np.ndarray, np.ndarray]
+    report: dict[str, np.ndarray]
+
+
+def _metrics(parts: Sequence[_Sequence], lengths: Sequence[float]) -> dict:
+    """Summary of one or several sequences' errors, pooled (segments, poses and pairs together)."""
+    def rpe(key: str) -> dict:
+        pairs = [getattr(p, key) for p in parts]
+        return {"t": error_statistics(np.concatenate([t for t, _ in pairs])),
+                "r": error_statistics(np.concatenate([r for _, r in pairs]))}
+
+    return {
+        **summarize(*(p.segments for p in parts), lengths=lengths),
+        "ate": error_statistics(np.concatenate([p.ate for p in parts])),
+        "rpe": {"frames": rpe("rpe_frames"), "metres": rpe("rpe_metres")},
+        **secondary_metrics(*(p.report for p in parts)),
+    }
+
+
+def evaluate_detailed(
+    pairs: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    mode: Mode = "float64",
+    fps: float = 10.0,
+    *,
+    step: int = 1,
+    lengths: Sequence[float] = LENGTHS_M,
+    align: Method = "none",
+    align_frames: int | None = None,
+    align_origin: bool = False,
+    rpe_delta_frames: int = 1,
+    rpe_delta_m: float = 100.0,
+) -> Evaluation:
+    """Evaluate {name: (gt (N, 3|4, 4), est (N, 3|4, 4))}; returns the result dict, aligned poses and segments.
+
+    Sequences are pooled in sorted name order (the devkit's 00..21). Arguments: see
+    ``evaluate_sequences``. InputError (naming the sequence) for bad poses, ValueError for bad arguments.
     """
     _check_mode(mode)
+    lengths, spacing = _check_lengths(lengths), start_spacing(step)
     if not pairs:
         raise InputError("no sequences to evaluate")
-    names = sorted(pairs)
-    checked = {}
-    for name in names:
+    if not (fps > 0 and rpe_delta_frames >= 1 and rpe_delta_m > 0):
+        raise ValueError(f"fps, rpe_delta_frames and rpe_delta_m must be positive, got {fps}, {rpe_delta_frames}, "
+                         f"{rpe_delta_m}")
+    parts, aligned, entries = {}, {}, {}
+    for name in sorted(pairs):
         try:
-            checked[name] = _check_pair(*pairs[name])
+            gt, est = _check_pair(*pairs[name])
+            moved, similarity = align_trajectory(gt, est, align, align_frames, align_origin)
+            rpe_frames = rpe_errors(gt, moved, rpe_delta_frames, "frames")
+            consecutive = rpe_frames if moved is est and rpe_delta_frames == 1 else None
+            parts[name] = _Sequence(
+                segment_errors(gt, moved, mode, fps, step=step, lengths=lengths), ate_errors(gt, moved),
+                rpe_frames, rpe_errors(gt, moved, rpe_delta_m, "m"), frame_errors(gt, est, consecutive))
         except InputError as error:
             raise InputError(f"sequence {name}: {error}") from None
-    segments = {name: segment_errors(*checked[name], mode=mode, fps=fps) for name in names}
-    frames = {name: frame_errors(*checked[name]) for name in names}
-    result = {"mode": mode, "fps": fps, **summarize(*segments.values()), **secondary_metrics(*frames.values())}
-    result["sequences"] = {name: {**summarize(segments[name]), **secondary_metrics(frames[name])} for name in names}
-    return result
+        aligned[name] = (gt, moved)
+        entries[name] = {**_metrics([parts[name]], lengths), "alignment": similarity.as_dict(),
+                         "projected_rotations": projected_rotations(gt) + projected_rotations(moved)}
+    result = {
+        "mode": mode, "fps": fps, "step": step, "lengths_m": list(lengths), "segment_start_every": spacing,
+        "align": {"method": align, "frames": align_frames, "origin": align_origin},
+        "rpe_delta_frames": rpe_delta_frames, "rpe_delta_m": rpe_delta_m,
+        "average": POOLED, **_metrics(list(parts.values()), lengths),
+        "sequence_mean": sequence_mean(list(entries.values())), "sequences": entries,
+    }
+    return Evaluation(result, aligned, {name: part.segments for name, part in parts.items()})
 
 
-def load_pairs(gt: Path, est: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Read (gt, est) pose pairs: two KITTI pose files (named by gt's stem), or two folders of NN.txt.
+def evaluate_sequences(
+    pairs: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    mode: Mode = "float64",
+    fps: float = 10.0,
+    *,
+    step: int = 1,
+    lengths: Sequence[float] = LENGTHS_M,
+    align: Method = "none",
+    align_frames: int | None = None,
+    align_origin: bool = False,
+    rpe_delta_frames: int = 1,
+    rpe_delta_m: float = 100.0,
+) -> dict:
+    """Evaluate {name: (gt, est)} trajectories (N, 3|4, 4); pooled in sorted name order (the devkit's 00..21).
 
-    Folders are matched by file name; any estimate without ground truth, or no match at all, is an
-    InputError listing the names. Ground truth without an estimate is ignored (as the devkit does).
-    A pose-count mismatch is an InputError naming both files and both counts.
+    mode: float64 | devkit (KITTI metric arithmetic); fps: frame rate of the recording; step: the
+    sequences keep every step-th frame of it (speeds and segment starts, module docstring); lengths:
+    nominal segment lengths (m); align / align_frames / align_origin: alignment of each estimate
+    (``trajectory.align_trajectory``), before every metric; rpe_delta_frames / rpe_delta_m: RPE deltas.
+
+    Returns {"mode", "fps", "step", "lengths_m", "segment_start_every", "align": {"method", "frames",
+    "origin"}, "rpe_delta_frames", "rpe_delta_m", "average" (label of the pooled numbers),
+    "segments", "t_err_pct", "r_err_deg_per_m", "r_err_rad_per_m", "per_length", "per_speed"
+    (summarize, pooled over all segments), "ate", "rpe": {"frames", "metres"}, the report's
+    secondary metrics, "sequence_mean" (sequence_mean), "sequences": {name: {the same metric fields,
+    "alignment": Similarity.as_dict(), "projected_rotations"}}}. A sequence under the shortest
+    length has segments 0 and None means.
     """
-    gt, est = Path(gt), Path(est)
-    if gt.is_dir() != est.is_dir():
-        raise InputError(f"{gt} and {est}: give two pose files or two folders of NN.txt, not one of each")
-    if gt.is_dir():
-        gt_files = {p.stem: p for p in sorted(gt.glob("*.txt"))}
-        est_files = {p.stem: p for p in sorted(est.glob("*.txt"))}
-        unmatched = sorted(set(est_files) - set(gt_files))
-        if unmatched or not est_files:
-            raise InputError(
-                f"{est}: estimates without ground truth in {gt}: {', '.join(unmatched) or 'no NN.txt files at all'}"
-            )
-        files = {name: (gt_files[name], est_files[name]) for name in est_files}
-    else:
-        files = {gt.stem: (gt, est)}
-    pairs = {}
-    for name, (gt_file, est_file) in files.items():
-        gt_poses, est_poses = read_poses(gt_file), read_poses(est_file)
-        if len(gt_poses) != len(est_poses):
-            raise InputError(f"{est_file}: {len(est_poses)} poses, but {gt_file} has {len(gt_poses)}")
-        pairs[name] = (gt_poses, est_poses)
-    return pairs
-
-
-def write_evaluation(path: Path, evaluation: dict) -> None:
-    """Write an evaluation dict as JSON, atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(evaluation, indent=2) + "\n")
-
-
-def read_evaluation(path: Path) -> dict:
-    """Read an evaluation JSON written by write_evaluation; InputError if missing or malformed."""
-    path = Path(path)
-    try:
-        evaluation = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: evaluation file not found") from None
-    except json.JSONDecodeError as error:
-        raise InputError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
-    if not isinstance(evaluation, dict) or "t_err_pct" not in evaluation or "sequences" not in evaluation:
-        raise InputError(f"{path}: not a KITTI evaluation (no t_err_pct/sequences)")
-    return evaluation
-
-
-def _cell(value: float | None, digits: int) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
-
-
-def format_table(evaluation: dict) -> str:
-    """Terminal table of an evaluation: one row per sequence, then the pooled row."""
-    header = f"{'sequence':<10}{'segments':>9}{'t_err [%]':>11}{'r_err [deg/m]':>15}{'ATE [m]':>10}"
-    rows = [header, "-" * len(header)]
-    entries = [*evaluation["sequences"].items(), ("all", evaluation)]
-    for name, entry in entries:
-        rows.append(
-            f"{name:<10}{entry['segments']:>9d}{_cell(entry['t_err_pct'], 4):>11}"
-            f"{_cell(entry['r_err_deg_per_m'], 6):>15}{_cell(entry.get('ate_unaligned_rmse_m'), 2):>10}"
-        )
-    rows.insert(len(rows) - 1, "-" * len(header))
-    rows.append(f"mode {evaluation['mode']}; KITTI segment metric, no alignment; ATE = position RMSE, no alignment")
-    return "\n".join(rows)
+    return evaluate_detailed(pairs, mode, fps, step=step, lengths=lengths, align=align, align_frames=align_frames,
+                             align_origin=align_origin, rpe_delta_frames=rpe_delta_frames,
+                             rpe_delta_m=rpe_delta_m).result

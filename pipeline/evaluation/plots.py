@@ -14,26 +14,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from pipeline.experiments import TRIVIAL_LABELS, colour
 from pipeline.geometry import to_homogeneous
-
-# Fixed colours so a method looks the same in every figure; ground truth is always black.
-METHOD_COLOURS = {
-    "geometric": "#7f7f7f",
-    "ST-VO (Flow)": "#1f77b4",
-    "ST-VO (BF)": "#17becf",
-    "LS-VO (Flow)": "#d62728",
-    "LS-VO (BF)": "#ff7f0e",
-    "zero motion": "#8c564b",
-    "constant velocity": "#9467bd",
-}
-REFERENCES = ("zero motion", "constant velocity")
-_FALLBACK = ("#2ca02c", "#e377c2", "#bcbd22", "#393b79", "#637939")
-
-
-def method_colour(method: str, index: int = 0) -> str:
-    """Colour of a method: fixed for the known ones, else from a fallback cycle by index."""
-    return METHOD_COLOURS.get(method, _FALLBACK[index % len(_FALLBACK)])
-
 
 def _figure(width: float, height: float, columns: int = 1) -> tuple[Figure, np.ndarray]:
     fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
@@ -45,7 +27,7 @@ def error_figure(
     evaluations: Mapping[str, dict],
     axis: Literal["length", "speed"],
     title: str = "",
-    references: Sequence[str] = REFERENCES,
+    references: Sequence[str] = TRIVIAL_LABELS,
 ) -> Figure:
     """Translation (%) and rotation (deg/m) error vs segment length (m) or speed (km/h).
 
@@ -64,7 +46,7 @@ def error_figure(
     panels = ((ax_t, "t_err_pct", "translation error [%]"), (ax_r, "r_err_deg_per_m", "rotation error [deg/m]"))
     for ax, key, y_label in panels:
         for index, (method, rows) in enumerate(curves.items()):
-            ax.plot([row[x_key] for row in rows], [row[key] for row in rows], color=method_colour(method, index),
+            ax.plot([row[x_key] for row in rows], [row[key] for row in rows], color=colour(method, index),
                     marker="o", markersize=4, linestyle="--" if method in references else "-", label=method)
         top = max((row[key] for m in scaled for row in curves[m]), default=0.0)
         ax.set_ylim(0, 1.15 * top if top > 0 else 1.0)
@@ -85,7 +67,7 @@ def trajectory_figure(gt: np.ndarray, estimates: Mapping[str, np.ndarray], title
     ax.plot(p_gt[:, 0], p_gt[:, 2], color="black", linewidth=2, label="ground truth")
     for index, (method, poses) in enumerate(estimates.items()):
         p = to_homogeneous(poses)[:, :3, 3]
-        ax.plot(p[:, 0], p[:, 2], color=method_colour(method, index), linewidth=1.2, label=method)
+        ax.plot(p[:, 0], p[:, 2], color=colour(method, index), linewidth=1.2, label=method)
     ax.plot(p_gt[0, 0], p_gt[0, 2], "ks", markersize=7, fillstyle="none", label="start")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
@@ -102,3 +84,28 @@ def png_bytes(fig: Figure, dpi: int = 100) -> bytes:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi, metadata={"Software": None})
     return buffer.getvalue()
+
+
+def odometry_figures(
+    evaluations: Mapping[str, dict], trajectories: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]]
+) -> dict[str, Figure]:
+    """The figures of `lsvo evaluate odometry`, several methods overlaid: {file name: Figure}.
+
+    evaluations: {method: evaluation dict}; trajectories: {method: {sequence: (gt (N, 4, 4), the
+    estimate as evaluated (N, 4, 4))}}, the same sequences and ground truth for every method.
+    Files: ``trajectory_NN.png``, ``error_vs_length_NN.png``, ``error_vs_speed_NN.png`` per
+    sequence, and ``error_vs_length.png``, ``error_vs_speed.png`` pooled over all sequences; every
+    title names the alignment of the first evaluation.
+    """
+    first = next(iter(trajectories.values()))
+    align = next(iter(evaluations.values())).get("align", {}).get("method", "none")
+    tag = f"alignment {align}"
+    figures = {f"error_vs_{axis}.png": error_figure(evaluations, axis, title=f"all sequences, pooled ({tag})")
+               for axis in ("length", "speed")}
+    for name, (gt, _) in first.items():
+        figures[f"trajectory_{name}.png"] = trajectory_figure(
+            gt, {method: runs[name][1] for method, runs in trajectories.items()}, title=f"{name} ({tag})")
+        for axis in ("length", "speed"):
+            figures[f"error_vs_{axis}_{name}.png"] = error_figure(
+                {method: e["sequences"][name] for method, e in evaluations.items()}, axis, title=f"{name} ({tag})")
+    return figures
