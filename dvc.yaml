@@ -488,7 +488,15 @@ stages:
           - dataset
           - train_dataset
           - datasets.${dataset}.test
-          - train
+          - train.flows
+          - train.archs
+          - train.seeds
+          - train.encoding
+          - train.flow_scale
+          - train.lsvo.epochs
+          - train.lsvo.beta
+          - train.stvo.epochs
+          - train.stvo.beta
           - flow.bf.preset
           - flow.flownet.checkpoint
     outs:

@@ -185,8 +185,8 @@ def test_dvc_status_lists_exactly_the_stages_a_change_affects(project):
     bf_flow = {"flow@bf-d1", "flow@bf-d2", "flow@bf-d3", "flow_blur@bf"}
     with change(params, set_value("profile", "paper")):
         # FlowNet's width, rate and sizes and LS-VO's epochs differ between the tiny profiles; ST-VO's
-        # epochs and the render do not
-        assert status(project) == flownet | lsvo_trainings
+        # epochs and the render do not; the report shows the profile and the epochs
+        assert status(project) == flownet | lsvo_trainings | {"report"}
     with change(params, set_value("flow.bf.batch_size", 16)):
         assert status(project) == bf_flow
     with change(params, set_value("train.lsvo.lr", 0.0005)):
