@@ -74,7 +74,7 @@ def test_ate_and_rpe_equal_evo(results, evo_paths, method):
 
 
 def test_measured_values(results):
-    """The numbers quoted in docs/evaluate-odometry.md."""
+    """The numbers quoted in the README (Evaluating your own trajectories)."""
     none, sim3 = results["none"], results["sim3"]
     assert none["ate"]["rmse"] == pytest.approx(7.790289, abs=1e-6)
     assert sim3["ate"]["rmse"] == pytest.approx(0.937709, abs=1e-6)
