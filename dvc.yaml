@@ -270,13 +270,14 @@ stages:
       - data/params.resolved.yaml:
           - train_dataset
           - datasets.${train_dataset}.train
-          - train.encoding
+          - train.encoding.${item.flow}
           - train.flow_scale
           - train.color_max_norm
           - train.rotation
           - train.val_fraction
           - train.buffer_chunks
-          - train.amp
+          - train.precision
+          - train.network
           - train.mirror
           - train.${item.arch}
     outs:
@@ -315,13 +316,14 @@ stages:
       - data/params.resolved.yaml:
           - train_dataset
           - datasets.${train_dataset}.train
-          - train.encoding
+          - train.encoding.${item.flow}
           - train.flow_scale
           - train.color_max_norm
           - train.rotation
           - train.val_fraction
           - train.buffer_chunks
-          - train.amp
+          - train.precision
+          - train.network
           - train.mirror
           - train.${item.arch}
     outs:
@@ -455,6 +457,7 @@ stages:
           - dataset
           - datasets.${dataset}.test
           - evaluate
+          - baseline.scale
           - train.flows
           - train.archs
           - train.seeds
@@ -488,6 +491,7 @@ stages:
           - dataset
           - train_dataset
           - datasets.${dataset}.test
+          - datasets.${dataset}.source
           - train.flows
           - train.archs
           - train.seeds
@@ -499,6 +503,8 @@ stages:
           - train.stvo.beta
           - flow.bf.preset
           - flow.flownet.checkpoint
+          - baseline.scale
+          - baseline.camera_height
     outs:
       - data/report/${dataset}/report.html
       - data/report/${dataset}/report.md

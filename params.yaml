@@ -59,7 +59,8 @@ variants:
   test: [d1, d2]          # variants made for the test sequences (d2blur comes from `blur`)
 
 blur:
-  radius: 10              # kernel (2r+1)^2, sigma 3.5 px (OpenCV's rule), as in the paper
+  radius: 10              # the paper's: kernel (2r+1)^2, sigma 0.3 (r - 1) + 0.8 (OpenCV's rule), at KITTI's width
+  reference_width: 1241   # the native width the radius is defined at; each dataset's scales with its width (synthetic 620 px: 5)
   at: native              # native (before resizing, the paper) | resized
 
 flow:
@@ -68,7 +69,7 @@ flow:
   dtype: int16            # int16 (fixed point, 0.01 px, Blosc lz4: 3.7x smaller) | float16
   scheduler: null         # null = local threads; "processes"; or a Dask scheduler address tcp://host:port
   bf:
-    preset: pipeline      # pipeline (ours, measured: brox.PIPELINE_PRESET) | opencv (OpenCV's CUDA values)
+    preset: {quick: pipeline, paper: opencv}   # pipeline (ours, measured: brox.PIPELINE_PRESET) | opencv (OpenCV's CUDA values)
     batch_size: 32
   dis:
     preset: medium        # ultrafast | fast | medium (OpenCV's DIS presets)
@@ -77,7 +78,8 @@ flow:
     batch_size: 16
     size: {quick: [64, 192], paper: [128, 384]}   # network input (H, W); flow comes back at 300x94
 
-flownet:                  # pretraining of the embedded FlowNet weights
+flownet:                  # the FlowNet weights of flow.flownet.checkpoint
+  weights: {quick: pretrain, paper: import}   # pretrain: on the synthetic world (below) | import: the public FlowNetS (`lsvo flownet import`)
   variant: S              # S | C
   width: {quick: 0.25, paper: 1.0}  # channel multiplier: the quick profile trains a narrow FlowNetS on CPU
   steps: {quick: 1200, paper: 300000}
@@ -94,30 +96,35 @@ train:
   flows: [bf, flownet]    # flow stores the networks train on: one report column per flow x arch
   archs: [stvo, lsvo]
   seeds: [0]              # one training run per seed (a DVC matrix axis); the report gives mean +- std
-  encoding: raw           # raw (u, v) | color (the colour wheel, 3 channels)
-  flow_scale: 0.1         # input = flow * scale (the published code used 1/255)
+  encoding:               # per flow: raw (u, v) | color (the colour wheel, 3 channels; the paper's BF networks)
+    bf: {quick: raw, paper: color}
+    flownet: raw
+    dis: raw
+    farneback: raw
+  flow_scale: {quick: 0.1, paper: 0.00392156862745098}   # raw input = flow * scale (the published code: 1/255)
   color_max_norm: 32.0    # colour encoding: flow magnitude (px) at full saturation
   rotation: euler         # euler | quaternion
   val_fraction: 0.1
   buffer_chunks: 4        # stored chunks shuffled together (the loader's window)
-  amp: true               # mixed precision where the device computes half precision natively
+  precision: auto         # auto (float16 on CUDA, bfloat16 on a CPU with native bf16, else float32) | float32 | bfloat16 | float16
+  network: {quick: ours, paper: published}   # published: the Keras models' activations, init, no pose standardisation
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
     epochs: {quick: 3, paper: 100}   # quick: the CPU budget (17 s an epoch of d1, 27 s of d1+d3, on 2 cores)
     batch_size: 32
     lr: 0.001
-    lr_schedule: cosine   # constant | cosine (per batch, to 0 at the last epoch)
-    beta: 1000            # rotation weight: rotations (rad) vary ~70x less than translations (m)
+    lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (per batch, to 0 at the last epoch)
+    beta: {quick: 1000, paper: 20}   # rotation weight (the paper: 20); rotations (rad) vary ~70x less than translations (m)
     flow_weight: 1.0      # lambda: total = pose + lambda * flow
-    flow_loss: signed     # signed | clipped (the published code)
+    flow_loss: {quick: signed, paper: clipped}   # pixel-wise RMSLE: signed | clipped at 1e-7 (the published code)
     pose_loss: paper      # paper | published
   stvo:
     epochs: {quick: 3, paper: 100}   # as many as LS-VO's: both networks see the data equally often
     batch_size: 32
     lr: 0.001
-    lr_schedule: cosine
-    beta: 1000
+    lr_schedule: {quick: cosine, paper: constant}
+    beta: {quick: 1000, paper: 20}
     pose_loss: paper
 
 baseline:                 # the geometric monocular VO reference (pipeline.evaluation.baselines)

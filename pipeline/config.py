@@ -95,7 +95,8 @@ class Variants:
 
 @dataclass(frozen=True)
 class Blur:
-    radius: int
+    radius: float                     # at frames reference_width px wide; scaled to each dataset's width
+    reference_width: int
     at: Literal["native", "resized"]
 
 
@@ -134,6 +135,7 @@ class Flow:
 
 @dataclass(frozen=True)
 class FlowNetPretrain:
+    weights: Literal["pretrain", "import"]
     variant: Literal["S", "C"]
     width: float
     steps: int
@@ -166,13 +168,14 @@ class Train:
     flows: list[TrainedFlow]          # flow stores the networks train on (one column each in the report)
     archs: list[Arch]
     seeds: list[int]                  # one training run per seed (a DVC matrix axis)
-    encoding: Literal["raw", "color"]
+    encoding: dict[str, Literal["raw", "color"]]   # per trained flow
     flow_scale: float
     color_max_norm: float
     rotation: Literal["euler", "quaternion"]
     val_fraction: float
     buffer_chunks: int
-    amp: bool
+    precision: Literal["auto", "float32", "bfloat16", "float16"]
+    network: Literal["ours", "published"]
     mirror: bool
     checkpoint_seconds: float
     lsvo: Network
@@ -294,6 +297,8 @@ def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
     for flow in params.train.flows:
         if flow not in stored:
             raise InputError(f"{path}: train.flows: {flow!r} has no flow stores: add it to flow.methods too")
+        if flow not in params.train.encoding:
+            raise InputError(f"{path}: train.encoding: no encoding for the trained flow {flow!r}")
     for name, spec in params.datasets.items():
         unknown = sorted(set(spec.train + spec.test) - set(spec.sequences))
         if unknown:

@@ -193,11 +193,18 @@ class Scored(NamedTuple):
     variant: str
 
 
-def scored(dataset: str, flows: Iterable[str], archs: Iterable[str], seeds: Iterable[int]) -> list[Scored]:
+def scored(dataset: str, flows: Iterable[str], archs: Iterable[str], seeds: Iterable[int],
+           gt_scale: bool = False) -> list[Scored]:
     """Everything the evaluation scores and the report shows, in report order: each run on its test
-    variants, then each reference on every test variant."""
+    variants, then each reference on every test variant (gt_scale: the geometric VO took its scale
+    from the ground truth, and its column says so)."""
     rows = [Scored(run.label, run.seed, predictions_dir(dataset, run), run_evaluation(dataset, run, variant), variant)
             for run in runs(flows, archs, seeds) for variant in run.test_variants]
-    return rows + [Scored(method_label(name), None, references_dir(dataset) / name,
+    return rows + [Scored(reference_label(name, gt_scale), None, references_dir(dataset) / name,
                           reference_evaluation(dataset, name, variant), variant)
                    for name in REFERENCES for variant in TEST_VARIANTS]
+
+
+def reference_label(name: str, gt_scale: bool = False) -> str:
+    """'geometric', or 'geometric (GT scale)' when its scale came from the ground truth (a diagnosis)."""
+    return f"{REFERENCE_LABELS[name]} (GT scale)" if gt_scale and name == "geometric" else REFERENCE_LABELS[name]

@@ -51,6 +51,21 @@ def gaussian_blur(image: np.ndarray, radius: int) -> np.ndarray:
     return cv2.GaussianBlur(image, (size, size), 0).reshape(image.shape)
 
 
+def blur_radius(radius: float, reference_width: int, native_width: int, at: str = "native",
+                stored_width: int | None = None) -> int:
+    """Kernel radius (pixels) of the paper's blur on frames `native_width` px wide.
+
+    `radius` is defined on frames `reference_width` px wide (the paper: 10 at KITTI's 1241 px) and
+    scales with the native width, so that every dataset gets the same blur relative to the scene
+    (the 620 px synthetic world: 5). at="resized" blurs after resizing to `stored_width` instead, with
+    the radius scaled once more to that width.
+    """
+    native = radius * native_width / reference_width
+    if at == "resized":
+        native *= (stored_width or native_width) / native_width
+    return max(0, round(native))
+
+
 def group_name(sequence: str, variant: str) -> str:
     return f"{sequence}_{variant}"
 

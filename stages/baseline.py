@@ -22,7 +22,7 @@ from pipeline.references.trivial import constant_velocity, zero_motion
 from pipeline.frames import FrameStore
 from pipeline.geometry import pair_targets
 from pipeline.io import atomic_path, map_per_core
-from pipeline.variants import gaussian_blur, read_index, select, subsample
+from pipeline.variants import blur_radius, gaussian_blur, read_index, select, subsample
 from stages.common import log, open_sequences, progress_bar
 
 WALL_TIME_STATS = ("seconds", "ms_per_frame")  # left out of status.json so that reruns give identical files
@@ -55,14 +55,15 @@ def run(params: Params) -> None:
             """Write the three references of one test group; returns its geometric run's status."""
             entry = index[f"{name}_{variant.removesuffix('blur')}"]
             with FrameStore(experiments.frame_store(spec.name, name)) as store:
-                native_scale = store.attrs["native_width"] / store.attrs["width"]
+                native_width = int(store.attrs["native_width"])
                 frames = store.frames[entry["frames"]]
                 first = store.poses[entry["frames"][0]]
             group = f"{name}_{variant}"
             write_poses(out / "zero" / f"{group}.txt", zero_motion(len(frames), first))
             write_poses(out / "constant" / f"{group}.txt", constant_velocity(len(frames), means[entry["step"]], first))
-            radius = blur.radius * (native_scale if blur.at == "resized" else 1)
-            transform = partial(gaussian_blur, radius=round(radius)) if variant == "d2blur" else None
+            # the geometric VO runs on native frames: the native radius, whichever size the networks' frames were blurred at
+            radius = blur_radius(blur.radius, blur.reference_width, native_width)
+            transform = partial(gaussian_blur, radius=radius) if variant == "d2blur" else None
             result = run_variant(sequences[name], frames, transform, scale=settings.scale,
                                  camera_height=settings.camera_height, options=options)
             if not result.failed:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pipeline import experiments
 from pipeline.config import Params
-from pipeline.variants import BLURRED, group_name, write_blurred_variant, write_index
+from pipeline.frames import FrameStore
+from pipeline.variants import BLURRED, blur_radius, group_name, write_blurred_variant, write_index
 from stages.common import log, open_sequences
 
 
@@ -15,9 +16,14 @@ def run(params: Params) -> None:
     for sequence in open_sequences(spec):
         if sequence.name not in spec.test:
             continue
+        store = experiments.frame_store(spec.name, sequence.name)
+        with FrameStore(store) as frames:
+            radius = blur_radius(blur.radius, blur.reference_width, int(frames.attrs["native_width"]), blur.at,
+                                 int(frames.attrs["width"]))
         for variant in BLURRED:
             out = folder / f"{group_name(sequence.name, variant)}.h5"
-            index[group_name(sequence.name, variant)] = write_blurred_variant(
-                out, sequence, experiments.frame_store(spec.name, sequence.name), variant, blur.radius, blur.at)
+            index[group_name(sequence.name, variant)] = write_blurred_variant(out, sequence, store, variant, radius,
+                                                                              blur.at)
+        log.info("blur %s %s: radius %d px at %s resolution (%s at %d px wide frames)", spec.name, sequence.name,
+                 radius, blur.at, blur.radius, blur.reference_width)
     write_index(folder / "index.json", index)
-    log.info("blur %s: %d blurred groups, radius %s at %s resolution", spec.name, len(index), blur.radius, blur.at)

@@ -27,10 +27,11 @@ def run(params: Params) -> None:
     fps = float(FrameStore(experiments.frame_store(spec.name, spec.test[0])).attrs["fps"]) if spec.test else 10.0
     root = experiments.evaluation_dir(spec.name)
     with atomic_path(root) as out:
-        for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds):
+        for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds,
+                                     params.baseline.scale == "gt"):
             target = out / item.evaluation.relative_to(root)
             failed = {k: v for k, v in status.items() if k.endswith(f"_{item.variant}") and v["failed"]}
-            if item.label == experiments.method_label("geometric") and failed:
+            if item.predictions.name == "geometric" and failed:
                 reasons = "; ".join(f"{k}: {v['reason']}" for k, v in sorted(failed.items()))
                 with atomic_path(target) as tmp:
                     tmp.write_text(json.dumps({"failed": True, "reason": reasons}, indent=1) + "\n")

@@ -1,21 +1,28 @@
-"""Stage `flownet_pretrain`: FlowNet weights pretrained on synthetic pairs with exact flow.
+"""Stage `flownet_pretrain`: the FlowNet weights of the FlowNet flow, as `flownet.weights` says.
 
-The embedded default of the FlowNet flow (no public weights can be downloaded here): FlyingChairs-
-like pairs mixed with pairs of the rendered driving world's training sequences. A public checkpoint
-imported with `lsvo flownet import` at the same path replaces it.
+`pretrain` (the quick profile; no public weights can be downloaded here): trained on FlyingChairs-
+like pairs mixed with pairs of the rendered driving world's training sequences. `import` (the paper
+profile): the public FlowNetS weights that `lsvo flownet import` wrote at the checkpoint path, checked.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.datasets.synthetic.pairs import cycle_random, driving_pairs
+from pipeline.errors import InputError
+from pipeline.flow.flownet.checkpoints import load_checkpoint
 from pipeline.flow.flownet.pretrain import pretrain
 from stages.common import log, quiet
 
 
 def run(params: Params) -> None:
     settings = params.flownet
+    if settings.weights == "import":
+        log.info("FlowNet weights: %s", check_imported(Path(params.flow.flownet.checkpoint)))
+        return
     world = params.spec("synthetic")
     height, width = settings.size
     pool = driving_pairs(experiments.raw_dir(world.name), world.train, width, height, settings.driving_pairs,
@@ -27,3 +34,16 @@ def run(params: Params) -> None:
         extra_fraction=settings.driving_fraction, progress=not quiet(),
     )
     log.info("FlowNet%s pretrained: %s", settings.variant, {k: v for k, v in info.items() if k != "training"})
+
+
+def check_imported(path: Path) -> dict:
+    """The info of an imported public checkpoint at `path`; InputError naming `lsvo flownet import` otherwise
+    (the paper's FlowNet features come from the public FlowNetS weights, never from self-pretraining)."""
+    how = (f"import the public FlowNetS weights first: `lsvo flownet import flownets_EPE1.951.pth.tar --source "
+           f"clement --out {path}` (or set flownet.weights: pretrain)")
+    if not path.is_file():
+        raise InputError(f"{path}: no FlowNet checkpoint: {how}")
+    _, info = load_checkpoint(path)
+    if info.get("source") == "pretrained":
+        raise InputError(f"{path}: self-pretrained, not public weights: {how}")
+    return {k: info.get(k) for k in ("variant", "source", "source_sha256")}

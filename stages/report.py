@@ -27,13 +27,28 @@ def configuration(params: Params) -> dict:
         "test_sequences": " ".join(spec.test), "seeds": train.seeds,
         "epochs": {arch: params.network(arch).epochs for arch in train.archs},
         "beta": {arch: params.network(arch).beta for arch in train.archs},
-        "flow_encoding": {flow: train.encoding for flow in train.flows}, "flow_scale": train.flow_scale,
+        "flow_encoding": {flow: train.encoding[flow] for flow in train.flows}, "flow_scale": train.flow_scale,
         "bf_preset": params.flow.bf.preset,
         "bf_backend": "numba on a CPU, torch on CUDA (brox backend 'auto')",
         "flownet_weights_sha256": sha256_file(weights) if weights.is_file() else "absent",
         "runs": {run.name: _provenance(experiments.predictions_dir(spec.name, run)) for run in runs},
+        "geometric": geometric_priors(params),
         "versions": library_versions(),
     }
+
+
+def geometric_priors(params: Params) -> dict:
+    """What the geometric VO assumed and how often it could not solve a pair (the pair then keeps the
+    previous motion), per test group, from the baseline's status.json."""
+    settings = params.baseline
+    status = json.loads((experiments.references_dir(params.test_data.name) / "status.json").read_text())
+    scale = ("the ground truth's step length (a diagnosis, not VO)" if settings.scale == "gt" else
+             f"the road plane at a camera height of {settings.camera_height} m"
+             + (" (the synthetic world's exact height above a flat road: an advantage real roads do not give)"
+                if params.test_data.source == "synthetic" else ""))
+    held = {group: f"{s['stats'].get('failed_pairs', 0)} of {s['stats'].get('pairs', 0)} pairs held at the previous motion"
+            for group, s in sorted(status.items())}
+    return {"scale": scale, **held}
 
 
 def _provenance(folder: Path) -> str:
@@ -47,7 +62,8 @@ def run(params: Params) -> None:
     spec, train = params.test_data, params.train
     gt = variant_ground_truth(experiments.variant_index(spec.name), spec.test, experiments.TEST_VARIANTS)
     results = []
-    for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds):
+    for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds,
+                                     params.baseline.scale == "gt"):
         if json.loads(item.evaluation.read_text()).get("failed"):
             results.append(RunResult(item.label, item.variant, FAIL, seed=item.seed))
             continue

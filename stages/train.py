@@ -13,10 +13,11 @@ def config(params: Params, run: experiments.Run) -> TrainConfig:
     section, net = params.train, params.network(run.arch)
     return TrainConfig(
         arch=run.arch, epochs=net.epochs, batch_size=net.batch_size, lr=net.lr, lr_schedule=net.lr_schedule,
-        seed=run.seed, encoding=section.encoding, flow_scale=section.flow_scale,
+        seed=run.seed, encoding=section.encoding[run.flow], flow_scale=section.flow_scale,
         color_max_norm=section.color_max_norm, rotation=section.rotation, pose_loss=net.pose_loss, beta=net.beta,
         flow_loss=net.flow_loss, flow_weight=net.flow_weight,
-        val_fraction=section.val_fraction, buffer_chunks=section.buffer_chunks, amp=section.amp,
+        val_fraction=section.val_fraction, buffer_chunks=section.buffer_chunks, precision=section.precision,
+        network=section.network,
         mirror=section.mirror,
     )
 

@@ -151,3 +151,13 @@ def test_unknown_sequence_and_layout(tiny_kitti, tmp_path):
         open_sequence(tmp_path, "00")
     with pytest.raises(InputError, match="frame store not found"):
         FrameStore(tmp_path / "none.h5")
+
+
+def test_blur_radius_is_relative_to_the_frame_width():
+    """The paper's radius 10 at KITTI's 1241 px: the same blur relative to the scene on every dataset."""
+    from pipeline.variants import blur_radius
+
+    assert blur_radius(10, 1241, 1241) == 10 and blur_radius(10, 1241, 1226) == 10  # KITTI 00-02 / 04-12
+    assert blur_radius(10, 1241, 620) == 5 and blur_radius(10, 1241, 1024) == 8     # synthetic, Malaga
+    assert blur_radius(10, 1241, 1241, "resized", 300) == 2                          # after resizing to 300 px
+    assert blur_radius(10, 1241, 620, "resized", 300) == 2

@@ -188,3 +188,28 @@ def test_dense_layers_compute_in_float32_under_cpu_autocast():
     assert conv.dtype == torch.bfloat16
     assert pose.dtype == hidden.dtype == head.dtype == torch.float32
     assert torch.equal(hidden, model.fc1(features))
+
+
+def test_published_networks_follow_the_keras_models():
+    """network "published": ST-VO's convolutions without activation and a ReLU after the concatenation,
+    Glorot-normal kernels (values beyond the Glorot-uniform bound) except the pose output's."""
+    import math
+
+    torch.manual_seed(0)
+    ours, published = build_model("stvo", (94, 300)), build_model("stvo", (94, 300), network="published")
+    assert [type(m).__name__ for m in published.conv1] == ["Conv2d"]
+    assert [type(m).__name__ for m in ours.conv1] == ["Conv2d", "ReLU"]
+    x = torch.randn(2, 2, 94, 300)
+    p1 = published.pool1(published.conv1(x))
+    assert (p1 < 0).any()  # no activation before the pooling
+    merged = torch.relu(published.concat(p1, published.pool2(published.conv2(p1))))
+    torch.testing.assert_close(published(x)[0], published.pose(published.fc1(merged)))
+    for model, beyond in ((ours, False), (published, True)):
+        weight = model.fc1[0].weight
+        bound = math.sqrt(6.0 / sum(weight.shape))
+        assert bool((weight.abs() > bound).any()) == beyond
+        assert float(model.pose.weight.detach().abs().max()) <= math.sqrt(6.0 / sum(model.pose.weight.shape))
+    lsvo = build_model("lsvo", (94, 300), network="published")
+    assert float(lsvo.conv1[0].weight.std()) == pytest.approx(math.sqrt(2.0 / (64 * 49 + 2 * 49)), rel=0.05)
+    with pytest.raises(ValueError, match="unknown network flavour"):
+        build_model("stvo", network="keras")

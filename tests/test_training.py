@@ -367,7 +367,7 @@ def test_float32_and_mixed_precision_training_agree_closely(store, tmp_path):
         pytest.skip("this CPU has no native bf16: amp trains in float32 here")
     rows = {}
     for amp in (False, True):
-        config = train_config("stvo", epochs=1, batch_size=8, amp=amp, flow_scale=0.1, lr_schedule="constant", beta=20.0,
+        config = train_config("stvo", epochs=1, batch_size=8, precision="auto" if amp else "float32", flow_scale=0.1, lr_schedule="constant", beta=20.0,
                               val_fraction=0.0)
         rows[amp] = train([(store, "00_d1")], tmp_path / str(amp), config, progress=False)[0]
     assert rows[True]["train_loss"] == pytest.approx(rows[False]["train_loss"], rel=0.05)

@@ -18,17 +18,23 @@ from pipeline.models.stvo import STVO
 
 Arch = Literal["lsvo", "stvo"]
 Encoding = Literal["raw", "color"]
+Network = Literal["ours", "published"]
+NETWORKS = ("ours", "published")
 ARCHS: dict[str, type[nn.Module]] = {"lsvo": LSVO, "stvo": STVO}
 CHANNELS: dict[str, int] = {"raw": 2, "color": 3}
 
 
 def build_model(
-    arch: Arch, input_hw: tuple[int, int] = (94, 300), channels: int = 2, output_size: int = 6
+    arch: Arch, input_hw: tuple[int, int] = (94, 300), channels: int = 2, output_size: int = 6,
+    network: Network = "ours",
 ) -> nn.Module:
-    """A freshly initialised network for (channels, *input_hw) inputs; output_size 7 for quaternions."""
+    """A freshly initialised network for (channels, *input_hw) inputs; output_size 7 for quaternions;
+    network "published": the published Keras model's activations and initialisation (see each model)."""
     if arch not in ARCHS:
         raise ValueError(f"unknown architecture {arch!r}; expected one of {sorted(ARCHS)}")
-    return ARCHS[arch](tuple(input_hw), channels, output_size)
+    if network not in NETWORKS:
+        raise ValueError(f"unknown network flavour {network!r}; expected one of {', '.join(NETWORKS)}")
+    return ARCHS[arch](tuple(input_hw), channels, output_size, published=network == "published")
 
 
 def input_channels(encoding: Encoding) -> int:

@@ -18,7 +18,10 @@ the transposed convolutions are asked for the encoder's own grid sizes (`output_
 also centres each upsampled 3x3 footprint on the conv3 sample it came from) and PyTorch picks the
 output padding (< stride) that lands on conv1's grid and then on the input's. This holds for every
 input size. ReLU after every layer except the pose and reconstruction outputs. Weights start
-Glorot-uniform with zero biases, as in the published (Keras) code.
+Glorot-uniform with zero biases (`glorot_init`); `published=True` builds the published Keras
+model's initialisation instead (Glorot-normal on the convolutions and hidden dense layers,
+Keras' Glorot-uniform default on the pose output and the transposed convolutions) and a pose head
+without the target standardisation (`PoseHead`).
 """
 
 from __future__ import annotations
@@ -92,18 +95,22 @@ class PoseHead(Dense):
         return self.mean + self.scale * super().forward(x)
 
 
-def glorot_init(model: nn.Module) -> None:
-    """Keras defaults: Glorot-uniform weights, zero biases, for every conv and dense layer."""
+def glorot_init(model: nn.Module, published: bool = False) -> None:
+    """Zero biases and Glorot weights for every conv and dense layer: uniform everywhere (Keras' default),
+    or, `published`, the published models' `kernel_initializer='glorot_normal'` on the convolutions and
+    hidden dense layers, Keras' uniform default on the pose output and the transposed convolutions."""
     for module in model.modules():
         if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
-            nn.init.xavier_uniform_(module.weight)
+            normal = published and not isinstance(module, (PoseHead, nn.ConvTranspose2d))
+            (nn.init.xavier_normal_ if normal else nn.init.xavier_uniform_)(module.weight)
             nn.init.zeros_(module.bias)
 
 
 class LSVO(nn.Module):
     """Flow (B, C, H, W) -> (pose (B, output_size), reconstruction (B, C, H, W))."""
 
-    def __init__(self, input_hw: tuple[int, int] = (94, 300), channels: int = 2, output_size: int = 6):
+    def __init__(self, input_hw: tuple[int, int] = (94, 300), channels: int = 2, output_size: int = 6,
+                 published: bool = False):
         super().__init__()
         height, width = input_hw
         h3 = conv_out(conv_out(height, 7, 2, 3), 3, 4, 1)
@@ -121,7 +128,7 @@ class LSVO(nn.Module):
         self.pose = PoseHead(1000, output_size)
         self.upconv1 = nn.ConvTranspose2d(64, 6, 3, stride=4, padding=1)
         self.upconv2 = PointwiseTransposedConv(6, channels, stride=2)
-        glorot_init(self)
+        glorot_init(self, published)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         c1 = self.conv1(x)

@@ -18,10 +18,18 @@ def physical_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def autocast_dtype(device: torch.device) -> torch.dtype | None:
-    """The mixed-precision compute type of `device`: float16 on CUDA (with a grad scaler), bfloat16
-    on a CPU with native bf16 matrix units (AMX or AVX512-BF16: about 2x faster LS-VO training on
-    2 cores), None (float32) elsewhere, where emulated half precision would be slower."""
+PRECISIONS = ("auto", "float32", "bfloat16", "float16")
+
+
+def autocast_dtype(device: torch.device, precision: str = "auto") -> torch.dtype | None:
+    """The compute type of `precision` on `device` (None: float32, no autocast). "auto": float16 on
+    CUDA (with a grad scaler), bfloat16 on a CPU with native bf16 matrix units (AMX or AVX512-BF16:
+    about 2x faster LS-VO training on 2 cores), float32 elsewhere, where emulated half precision
+    would be slower. The other values force their type (params.yaml `train.precision`)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r}; expected one of {', '.join(PRECISIONS)}")
+    if precision != "auto":
+        return None if precision == "float32" else getattr(torch, precision)
     if device.type == "cuda":
         return torch.float16
     if device.type == "cpu" and cpu_has_native_bf16():

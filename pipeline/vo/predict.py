@@ -40,7 +40,7 @@ class Predictor:
         if arch is not None and state["arch"] != arch:
             raise InputError(f"{checkpoint}: a {state['arch']} checkpoint, not {arch}")
         channels, height, width = state["input_shape"]
-        model = build_model(state["arch"], (height, width), channels, state["output_size"])
+        model = build_model(state["arch"], (height, width), channels, state["output_size"], state.get("network", "ours"))
         try:
             model.load_state_dict(state["model"])
         except RuntimeError:
@@ -59,9 +59,8 @@ class Predictor:
 
     @property
     def autocast(self) -> torch.dtype | None:
-        """The compute type of inference: the training's own rule (mixed precision where the device computes
-        half precision natively, if the run trained with amp)."""
-        return autocast_dtype(self.device) if self.state.get("config", {}).get("amp", True) else None
+        """The compute type of inference: the training's `precision` setting on this device."""
+        return autocast_dtype(self.device, self.state.get("config", {}).get("precision", "auto"))
 
     def provenance(self) -> dict:
         """Where and in which precision the network trained (as its checkpoint records) and predicts now."""

@@ -79,7 +79,8 @@ class TrainConfig:
     flow_weight: float | None
     val_fraction: float
     buffer_chunks: int
-    amp: bool
+    precision: str
+    network: str
     mirror: bool
     val_sequences: tuple[str, ...] = ()
 
@@ -110,8 +111,8 @@ def train(
 ) -> list[dict]:
     """Train on the (store, group) `sources`; writes out_dir/model.pt and out_dir/log.csv.
 
-    device: None picks CUDA when present, else CPU; config.amp trains in mixed precision where the
-    device computes in half precision natively (`autocast_dtype`).
+    device: None picks CUDA when present, else CPU; config.precision picks the compute type
+    (`autocast_dtype`: "auto" is mixed precision where the device computes half precision natively).
     num_threads: torch CPU threads, default all physical cores. progress: None shows a bar only
     on a terminal outside CI. resume: continue from out_dir/model.pt when it was written with the
     same configuration (`TrainConfig.digest`); a different configuration starts afresh.
@@ -123,7 +124,7 @@ def train(
     torch.set_num_threads(num_threads or physical_cores())
     retain_freed_memory()
     device_ = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    amp = autocast_dtype(device_) if config.amp else None
+    amp = autocast_dtype(device_, config.precision)
     groups = open_sources(sources)
     names = [group for _, group in sources]
     train_chunks, val_chunks = split_chunks(groups, names, config.val_sequences, config.val_fraction, config.seed)
@@ -136,9 +137,10 @@ def train(
     val_loader = ChunkLoader(groups, val_chunks, config.batch_size, transform) if val_chunks else None
 
     torch.manual_seed(config.seed)
-    model = build_model(config.arch, (height, width), input_shape[0], output_size)
-    mean, scale = target_statistics(groups, train_chunks, config.rotation)
-    model.pose.set_target_statistics(torch.from_numpy(mean), torch.from_numpy(scale))
+    model = build_model(config.arch, (height, width), input_shape[0], output_size, config.network)
+    if config.network != "published":  # the published models regress the pose without standardisation
+        mean, scale = target_statistics(groups, train_chunks, config.rotation)
+        model.pose.set_target_statistics(torch.from_numpy(mean), torch.from_numpy(scale))
     model = model.to(device_, memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
     scaler = torch.amp.GradScaler(device_.type, enabled=amp == torch.float16)
@@ -187,7 +189,8 @@ def train(
                 "format": CHECKPOINT_FORMAT, "arch": config.arch, "input_shape": input_shape,
                 "output_size": output_size, "encoding": config.encoding, "flow_scale": config.flow_scale,
                 "color_max_norm": config.color_max_norm,
-                "rotation": config.rotation, "config": dataclasses.asdict(config), "config_hash": digest,
+                "rotation": config.rotation, "network": config.network, "config": dataclasses.asdict(config),
+                "config_hash": digest,
                 "device": device_.type, "precision": precision_name(amp),
                 "sources": [list(s) for s in sources], "epoch": epoch + 1, "history": history,
                 "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
