@@ -270,11 +270,11 @@ stages:
       - data/params.resolved.yaml:
           - train_dataset
           - datasets.${train_dataset}.train
+          - datasets.${train_dataset}.validation
           - train.encoding.${item.flow}
           - train.flow_scale
           - train.color_max_norm
           - train.rotation
-          - train.val_fraction
           - train.buffer_chunks
           - train.precision
           - train.network
@@ -316,11 +316,11 @@ stages:
       - data/params.resolved.yaml:
           - train_dataset
           - datasets.${train_dataset}.train
+          - datasets.${train_dataset}.validation
           - train.encoding.${item.flow}
           - train.flow_scale
           - train.color_max_norm
           - train.rotation
-          - train.val_fraction
           - train.buffer_chunks
           - train.precision
           - train.network

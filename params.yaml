@@ -11,7 +11,8 @@ datasets:
   synthetic:
     source: synthetic     # rendered by `lsvo synth`
     sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08", "09", "10"]
-    train: ["00", "01", "02", "03", "04", "05", "06", "07"]
+    train: ["00", "01", "02", "03", "04", "05", "06"]
+    validation: ["07"]    # every choice of the default profile is made on it; 08-10 only score the final runs
     test: ["08", "09", "10"]
     size: [300, 94]       # network input width, height
     color: true
@@ -21,6 +22,7 @@ datasets:
     source: download      # or a folder holding a local KITTI odometry copy
     sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08", "09", "10"]
     train: ["00", "01", "02", "03", "04", "05", "06", "07"]
+    validation: []        # the paper trains on all of 00-07
     test: ["08", "09", "10"]
     size: [300, 94]
     color: true
@@ -31,6 +33,7 @@ datasets:
     frames: 300
     sequences: ["00"]
     train: []
+    validation: []
     test: ["00"]
     size: [300, 94]
     color: true           # grey camera: replicated to 3 channels so synthetic-trained models apply
@@ -41,6 +44,7 @@ datasets:
     poses: data/raw/malaga-poses   # KITTI-format trajectories NN.txt per extract (user supplied)
     sequences: ["01", "02", "03", "04", "06", "07", "08", "09", "10", "11"]
     train: ["01", "04", "06", "07", "08", "10", "11"]
+    validation: []
     test: ["02", "03", "09"]
     size: [224, 170]
     color: true
@@ -104,7 +108,6 @@ train:
   flow_scale: {quick: 0.1, paper: 0.00392156862745098}   # raw input = flow * scale (the published code: 1/255)
   color_max_norm: 32.0    # colour encoding: flow magnitude (px) at full saturation
   rotation: euler         # euler | quaternion
-  val_fraction: 0.1
   buffer_chunks: 4        # stored chunks shuffled together (the loader's window)
   precision: auto         # auto (float16 on CUDA, bfloat16 on a CPU with native bf16, else float32) | float32 | bfloat16 | float16
   network: {quick: ours, paper: published}   # published: the Keras models' activations, init, no pose standardisation

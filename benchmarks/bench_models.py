@@ -79,7 +79,7 @@ def best(fn, repeats: int) -> float:
 
 def loader_rate(store: str, encoding: str, repeats: int) -> float:
     group = open_flow_group(store, "00_d1")
-    chunks, _ = split_chunks([group], ["00_d1"])
+    chunks, _ = split_chunks([group], ["00_d1"], ())
     loader = ChunkLoader([group], chunks, 32, batch_transform(encoding, 1 / 255, "euler", 32.0), shuffle=True)
     return loader.samples / best(lambda: sum(1 for _ in loader.epoch(0)), repeats)
 
@@ -117,7 +117,8 @@ def training_rate(store: str, arch: str, pairs: int, repeats: int, threads: int,
     """samples/s of warm `train()` epochs (the best after the first; loader in the loop, without the
     checkpoint write), in float32 or with mixed precision (`amp`: bf16 autocast on a CPU with AMX)."""
     config = dataclasses.replace(train_config(Params.load(ROOT / "params.yaml"), Run("bf", arch, "d1", 0)),
-                                 epochs=repeats + 1, batch_size=32, amp=amp, val_fraction=0.0)
+                                 epochs=repeats + 1, batch_size=32, precision="auto" if amp else "float32",
+                                 val_sequences=())
     history = train([(store, "00_d1")], folder / arch, config, num_threads=threads, progress=False, resume=False)
     return pairs / min(row["seconds"] for row in history[1:])
 

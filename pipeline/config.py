@@ -60,6 +60,7 @@ class Dataset:
     source: str                       # synthetic | download | a folder holding a local copy
     sequences: list[str]
     train: list[str]
+    validation: list[str]             # held out of training, scored every epoch; never a test sequence
     test: list[str]
     size: tuple[int, int]             # network input width, height
     color: bool
@@ -172,7 +173,6 @@ class Train:
     flow_scale: float
     color_max_norm: float
     rotation: Literal["euler", "quaternion"]
-    val_fraction: float
     buffer_chunks: int
     precision: Literal["auto", "float32", "bfloat16", "float16"]
     network: Literal["ours", "published"]
@@ -300,9 +300,13 @@ def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
         if flow not in params.train.encoding:
             raise InputError(f"{path}: train.encoding: no encoding for the trained flow {flow!r}")
     for name, spec in params.datasets.items():
-        unknown = sorted(set(spec.train + spec.test) - set(spec.sequences))
+        unknown = sorted(set(spec.train + spec.validation + spec.test) - set(spec.sequences))
         if unknown:
-            raise InputError(f"{path}: datasets.{name}: train/test sequences {', '.join(unknown)} not in its sequences")
+            raise InputError(f"{path}: datasets.{name}: train/validation/test sequences {', '.join(unknown)} "
+                             "not in its sequences")
+        shared = sorted((set(spec.train) | set(spec.test)) & set(spec.validation) | set(spec.train) & set(spec.test))
+        if shared:
+            raise InputError(f"{path}: datasets.{name}: sequences {', '.join(shared)} in two of train/validation/test")
     return params
 
 

@@ -33,6 +33,8 @@ def configuration(params: Params) -> dict:
         "flownet_weights_sha256": sha256_file(weights) if weights.is_file() else "absent",
         "runs": {run.name: _provenance(experiments.predictions_dir(spec.name, run)) for run in runs},
         "geometric": geometric_priors(params),
+        "model_selection": "the last epoch (validation losses per epoch: the training curves)",
+        "validation": " ".join(params.train_data.validation) or "none",
         "versions": library_versions(),
     }
 
@@ -53,9 +55,22 @@ def geometric_priors(params: Params) -> dict:
 
 def _provenance(folder: Path) -> str:
     """'trained on cpu in float32, predicted on cpu in float32' from a predictions folder's run.json."""
-    facts = json.loads((folder / "run.json").read_text())
+    facts = _run_facts(folder)
     return (f"trained on {facts['train']['device']} in {facts['train']['precision']}, "
             f"predicted on {facts['predict']['device']} in {facts['predict']['precision']}")
+
+
+def _run_facts(folder: Path) -> dict:
+    return json.loads((folder / "run.json").read_text())
+
+
+def histories(params: Params) -> dict[str, dict[str, list[dict]]]:
+    """{training set: {'LS-VO (BF) s0': per-epoch losses}} of every run, from its predictions' run.json."""
+    out: dict[str, dict[str, list[dict]]] = {}
+    for run in experiments.runs(params.train.flows, params.train.archs, params.train.seeds):
+        facts = _run_facts(experiments.predictions_dir(params.test_data.name, run))
+        out.setdefault(run.training, {})[f"{run.label} s{run.seed}"] = facts["history"]
+    return out
 
 
 def run(params: Params) -> None:
@@ -70,5 +85,6 @@ def run(params: Params) -> None:
         results.append(RunResult(item.label, item.variant, read_evaluation(item.evaluation),
                                  read_trajectories(item.predictions, gt[item.variant], item.variant), seed=item.seed))
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
-                         f"LS-VO reproduction on {spec.name} ({params.profile} profile)", configuration(params))
+                         f"LS-VO reproduction on {spec.name} ({params.profile} profile)", configuration(params),
+                         histories(params))
     log.info("report: %s", ", ".join(str(p) for p in paths.values()))

@@ -16,7 +16,7 @@ def config(params: Params, run: experiments.Run) -> TrainConfig:
         seed=run.seed, encoding=section.encoding[run.flow], flow_scale=section.flow_scale,
         color_max_norm=section.color_max_norm, rotation=section.rotation, pose_loss=net.pose_loss, beta=net.beta,
         flow_loss=net.flow_loss, flow_weight=net.flow_weight,
-        val_fraction=section.val_fraction, buffer_chunks=section.buffer_chunks, precision=section.precision,
+        val_sequences=tuple(params.train_data.validation), buffer_chunks=section.buffer_chunks, precision=section.precision,
         network=section.network,
         mirror=section.mirror,
     )
@@ -26,7 +26,7 @@ def run(params: Params, run_name: str) -> None:
     run_ = experiments.parse_run(run_name)
     spec = params.train_data
     sources = [(str(experiments.flow_store(spec.name, run_.flow, variant)), f"{sequence}_{variant}")
-               for variant in run_.train_variants for sequence in spec.train]
+               for variant in run_.train_variants for sequence in spec.train + spec.validation]
     history = train(sources, experiments.model_dir(spec.name, run_), config(params, run_), progress=not quiet(),
                     checkpoint_seconds=params.train.checkpoint_seconds)
     if history:

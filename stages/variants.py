@@ -11,7 +11,7 @@ from stages.common import log
 def run(params: Params) -> None:
     spec = params.test_data
     wanted: dict[str, list[str]] = {}
-    for sequences, variants in ((spec.train, params.variants.train), (spec.test, params.variants.test)):
+    for sequences, variants in ((spec.train + spec.validation, params.variants.train), (spec.test, params.variants.test)):
         for variant in variants:
             wanted.setdefault(variant, [])
             wanted[variant] += [s for s in sequences if s not in wanted[variant]]

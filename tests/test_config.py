@@ -69,7 +69,9 @@ def with_value(tmp_path: Path, dotted: str, value) -> Path:
     ("dataset", "kiti", "dataset: unknown dataset 'kiti' (did you mean 'kitti'?)"),
     ("profile", "fast", "profile: expected one of quick, paper, got 'fast'"),
     ("train.lsvo.epochs", {"quick": 3}, "no 'paper' value in {'quick': 3}"),
-    ("datasets.kitti.test", ["08", "11"], "datasets.kitti: train/test sequences 11 not in its sequences"),
+    ("datasets.kitti.test", ["08", "11"], "datasets.kitti: train/validation/test sequences 11 not in its sequences"),
+    ("datasets.synthetic.validation", ["07", "08"], "datasets.synthetic: sequences 08 in two of train/validation/test"),
+    ("datasets.synthetic.validation", ..., "datasets.synthetic.validation: missing"),
 ])
 def test_bad_values_are_one_line_errors_naming_the_key(tmp_path, dotted, value, message):
     path = with_value(tmp_path, dotted, value)

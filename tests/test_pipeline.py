@@ -28,7 +28,8 @@ pytestmark = pytest.mark.slow
 
 TINY = {
     "datasets.synthetic.sequences": ["00", "01", "02"],
-    "datasets.synthetic.train": ["00", "01"],
+    "datasets.synthetic.train": ["00"],
+    "datasets.synthetic.validation": ["01"],
     "datasets.synthetic.test": ["02"],
     "synth.frames": 60,
     "synth.width": 310,

@@ -209,3 +209,12 @@ def test_report_states_configuration_and_claims(tmp_path):
     assert "d1: LS-VO (BF) vs ST-VO (BF): cannot rank, fewer than 2 seeds" in markdown
     metrics = json.loads(paths["metrics.json"].read_text())
     assert metrics["configuration"]["seeds"] == [0] and len(metrics["claims"]) == 3
+
+
+def test_training_curves(tmp_path):
+    gt = drive()
+    rows = [{"epoch": e, "train_pose": 1.0 / e, "val_pose": 1.2 / e} for e in (1, 2, 3)]
+    paths = build_report([RunResult("LS-VO (BF)", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 1.01))}), seed=0)],
+                         tmp_path, "kitti", "t", histories={"d1": {"LS-VO (BF) s0": rows}, "d1d3": {}})
+    html = paths["report.html"].read_text()
+    assert html.count("<figure><img alt=\"pose loss per epoch, training on d1") == 1 and "<h2>Training curves</h2>" in html

@@ -72,7 +72,7 @@ class Spy:
 def loader_for(store: str, shuffle: bool = True, seed: int = 0, batch_size: int = 5, buffer_chunks: int = 2):
     sources = [(store, "00_d1"), (store, "01_d1")]
     groups = [Spy(g) for g in open_sources(sources)]
-    train_chunks, _ = split_chunks(groups, [name for _, name in sources])
+    train_chunks, _ = split_chunks(groups, [name for _, name in sources], ())
     transform = batch_transform("raw", 1.0, "euler", 32.0)
     loader = ChunkLoader(groups, train_chunks, batch_size, transform, shuffle=shuffle, seed=seed,
                          buffer_chunks=buffer_chunks)
@@ -113,7 +113,7 @@ def test_loader_without_shuffle_is_in_order(store):
 
 def test_loader_values_are_the_stored_flow_scaled(store):
     groups = open_sources([(store, "01_d1")])
-    loader = ChunkLoader(groups, split_chunks(groups, ["01_d1"])[0], 10, batch_transform("raw", 0.5, "quaternion", 32.0))
+    loader = ChunkLoader(groups, split_chunks(groups, ["01_d1"], ())[0], 10, batch_transform("raw", 0.5, "quaternion", 32.0))
     (x, y), = list(loader.epoch())
     flow, pose_rel = open_flow_group(store, "01_d1").read(0, 10)
     np.testing.assert_array_equal(x.numpy(), flow * 0.5)
@@ -136,9 +136,8 @@ def test_validation_splits(store):
     groups = open_sources([(store, "00_d1"), (store, "01_d1")])
     train_chunks, val = split_chunks(groups, ["00_d1", "01_d1"], val_sequences=("01",))
     assert {c.source for c in train_chunks} == {0} and len(val) == 3 and {c.source for c in val} == {1}
-    train_chunks, val = split_chunks(groups, ["00_d1", "01_d1"], val_fraction=0.25, seed=1)
-    assert len(val) == 2 and {c.source for c in val} == {0, 1} and len(train_chunks) == 5
-    assert split_chunks(groups, ["00_d1", "01_d1"], val_fraction=0.25, seed=1)[1] == val
+    train_chunks, val = split_chunks(groups, ["00_d1", "01_d1"], val_sequences=())
+    assert val == [] and len(train_chunks) == 7
     with pytest.raises(InputError, match="no training data"):
         split_chunks(groups, ["00_d1", "01_d1"], val_sequences=("00", "01"))
 
@@ -152,7 +151,7 @@ def without_seconds(rows: list[dict]) -> list[dict]:
 
 
 CONFIG = train_config("lsvo", epochs=2, batch_size=4, lr=1e-4, lr_schedule="constant", seed=0, val_sequences=("01",),
-                      buffer_chunks=2, flow_scale=1 / 255, beta=20.0, val_fraction=0.0)
+                      buffer_chunks=2, flow_scale=1 / 255, beta=20.0)
 
 
 def test_resume_equals_uninterrupted_and_is_deterministic(store, tmp_path):
@@ -368,7 +367,7 @@ def test_float32_and_mixed_precision_training_agree_closely(store, tmp_path):
     rows = {}
     for amp in (False, True):
         config = train_config("stvo", epochs=1, batch_size=8, precision="auto" if amp else "float32", flow_scale=0.1, lr_schedule="constant", beta=20.0,
-                              val_fraction=0.0)
+                              val_sequences=())
         rows[amp] = train([(store, "00_d1")], tmp_path / str(amp), config, progress=False)[0]
     assert rows[True]["train_loss"] == pytest.approx(rows[False]["train_loss"], rel=0.05)
 
@@ -402,7 +401,7 @@ def test_mirroring_loader_is_seeded_and_keeps_every_pair(store):
     the same ones for the same seed and epoch."""
     sources = [(store, "00_d1"), (store, "01_d1")]
     groups = open_sources(sources)
-    chunks, _ = split_chunks(groups, [name for _, name in sources])
+    chunks, _ = split_chunks(groups, [name for _, name in sources], ())
     transform = batch_transform("raw", 1.0, "euler", 32.0)
 
     def epoch(e: int):

@@ -79,6 +79,27 @@ def trajectory_figure(gt: np.ndarray, estimates: Mapping[str, np.ndarray], title
     return fig
 
 
+def loss_figure(histories: Mapping[str, Sequence[Mapping]], title: str = "") -> Figure:
+    """Pose loss per epoch of each run ('LS-VO (BF) s0' -> log rows with epoch, train_pose[, val_pose]):
+    training solid, validation dashed, log scale, to show whether the validation loss has flattened."""
+    fig, (ax,) = _figure(7, 4)
+    for index, (label, rows) in enumerate(histories.items()):
+        epochs = [row["epoch"] for row in rows]
+        colour_ = colour(label.rsplit(" s", 1)[0], index)
+        ax.plot(epochs, [row["train_pose"] for row in rows], color=colour_, linewidth=1.2, label=f"{label} train")
+        if rows and "val_pose" in rows[0]:
+            ax.plot(epochs, [row["val_pose"] for row in rows], color=colour_, linewidth=1.2, linestyle="--",
+                    label=f"{label} validation")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("pose loss")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    if title:
+        ax.set_title(title)
+    return fig
+
+
 def png_bytes(fig: Figure, dpi: int = 100) -> bytes:
     """Render a figure to PNG bytes (no Software metadata, so equal figures give equal bytes)."""
     buffer = io.BytesIO()

@@ -30,7 +30,7 @@ from matplotlib.figure import Figure
 
 from pipeline.experiments import TEST_VARIANTS, TRIVIAL_LABELS, variant_label
 from pipeline.evaluation.aggregate import spread
-from pipeline.evaluation.plots import error_figure, png_bytes, trajectory_figure
+from pipeline.evaluation.plots import error_figure, loss_figure, png_bytes, trajectory_figure
 from pipeline.io import atomic_path
 
 METHODS: tuple[str, ...] = (
@@ -351,6 +351,14 @@ def _html_list(heading: str, items: list[str], intro: str = "") -> str:
     return f"<h2>{html.escape(heading)}</h2>\n{intro}<ul>\n{entries}</ul>\n"
 
 
+def _loss_figures(histories: Mapping[str, Mapping[str, Sequence[Mapping]]]) -> str:
+    """Training and validation loss per epoch, one figure per training set."""
+    parts = [_img(loss_figure(runs, f"training on {training}"), f"pose loss per epoch, training on {training} "
+                  "(solid: training pairs, dashed: the validation sequence; the model is the last epoch's)")
+             for training, runs in histories.items() if runs]
+    return ("<h2>Training curves</h2>\n" + "".join(parts)) if parts else ""
+
+
 def _html(title: str, dataset: str, tables: list[Table], figures: str, configuration: Mapping,
           comparisons: list[str]) -> str:
     config = _html_list("Configuration", _config_lines(configuration)) if configuration else ""
@@ -399,11 +407,13 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, title: str,
-                 configuration: Mapping | None = None) -> dict[str, Path]:
+                 configuration: Mapping | None = None,
+                 histories: Mapping[str, Mapping[str, Sequence[Mapping]]] | None = None) -> dict[str, Path]:
     """Write report.html, report.md, metrics.json and the two CSVs into out_dir; return their paths.
 
     configuration: what produced the results (profile, seeds, epochs, versions, ...), shown first in
     both pages and kept in metrics.json under "configuration", beside "claims" (`_comparisons`).
+    histories: {training set: {'LS-VO (BF) s0': per-epoch loss rows}}, drawn as training and validation curves.
     """
     grid = _grid(results)
     tables = _tables(grid)
@@ -412,7 +422,8 @@ def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, titl
     out_dir = Path(out_dir)
     paths = {name: out_dir / name for name in
              ("report.html", "report.md", "metrics.json", "errors_by_length.csv", "errors_by_speed.csv")}
-    _write_text(paths["report.html"], _html(title, dataset, tables, _figures(grid), configuration, comparisons))
+    figures = _figures(grid) + _loss_figures(histories or {})
+    _write_text(paths["report.html"], _html(title, dataset, tables, figures, configuration, comparisons))
     _write_text(paths["report.md"], _markdown(title, dataset, tables, configuration, comparisons))
     metrics = {"configuration": configuration, **_metrics(grid), "claims": comparisons}
     _write_text(paths["metrics.json"], json.dumps(metrics, indent=2, ensure_ascii=False, default=str) + "\n")

@@ -214,24 +214,15 @@ def open_sources(sources: Sequence[tuple[str, str]], need_targets: bool = True) 
     return groups
 
 
-def split_chunks(
-    groups: Sequence, names: Sequence[str], val_sequences: Sequence[str] = (), val_fraction: float = 0.0, seed: int = 0
-) -> tuple[list[Chunk], list[Chunk]]:
-    """(train, validation) chunks: whole groups of `val_sequences`, plus `val_fraction` of the
-    other groups' chunks (at least one where the fraction is positive and a group has two)."""
-    if not 0.0 <= val_fraction < 1.0:
-        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
-    rng = np.random.default_rng([seed, 1_000_003])
+def split_chunks(groups: Sequence, names: Sequence[str],
+                 val_sequences: Sequence[str]) -> tuple[list[Chunk], list[Chunk]]:
+    """(train, validation) chunks: the groups of `val_sequences` (sequence names such as "07", a held-out
+    sequence: neighbouring pairs of one drive would leak into each other) validate, the rest train."""
     train, val = [], []
     for index, (group, name) in enumerate(zip(groups, names)):
         chunks = [Chunk(index, start, stop) for start, stop in group.chunk_bounds()]
-        if str(group.attrs.get("sequence", name.split("_")[0])) in val_sequences:
-            val += chunks
-            continue
-        held = max(1, round(val_fraction * len(chunks))) if val_fraction > 0 and len(chunks) > 1 else 0
-        picked = set(rng.permutation(len(chunks))[:held].tolist())
-        val += [c for k, c in enumerate(chunks) if k in picked]
-        train += [c for k, c in enumerate(chunks) if k not in picked]
+        held = str(group.attrs.get("sequence", name.split("_")[0])) in val_sequences
+        (val if held else train).extend(chunks)
     if not train:
         raise InputError(f"no training data left after holding out validation ({', '.join(names)})")
     return train, val

@@ -63,10 +63,13 @@ class Predictor:
         return autocast_dtype(self.device, self.state.get("config", {}).get("precision", "auto"))
 
     def provenance(self) -> dict:
-        """Where and in which precision the network trained (as its checkpoint records) and predicts now."""
+        """Where and in which precision the network trained (as its checkpoint records) and predicts now, and
+        its per-epoch losses (the model is the last epoch's)."""
+        history = [{k: v for k, v in row.items() if k != "seconds"} for row in self.state.get("history", [])]
         return {"train": {"device": self.state.get("device", "unrecorded"),
                           "precision": self.state.get("precision", "unrecorded")},
-                "predict": {"device": self.device.type, "precision": precision_name(self.autocast)}}
+                "predict": {"device": self.device.type, "precision": precision_name(self.autocast)},
+                "history": history}
 
     def targets(self, store: str, group: str, batch_size: int = 64) -> np.ndarray:
         """Predicted targets (N, 6|7) float64 of the N pairs of `store`/`group`, in pair order."""

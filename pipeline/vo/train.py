@@ -56,9 +56,8 @@ class TrainConfig:
 
     Every field comes from params.yaml (`stages.train.config`): flow_loss and flow_weight (lambda) are
     LS-VO's and None for ST-VO.
-    Validation: groups of `val_sequences` (sequence names such as "07"), and/or `val_fraction`
-    of every other group's chunks (chosen by the seed). mirror: left-right mirroring of half the
-    training pairs (`ChunkLoader`), which doubles the data and balances left and right turns.
+    Validation: the groups of `val_sequences` (held-out sequences such as "07"), scored every epoch
+    (model selection is the last epoch). mirror: left-right mirroring of half the training pairs (`ChunkLoader`), which doubles the data and balances left and right turns.
     lr_schedule: constant, or cosine (`learning_rate`) per batch over all `epochs`; a cosine run
     depends on `epochs`, so only then is it part of the digest and a longer run starts afresh.
     """
@@ -77,12 +76,11 @@ class TrainConfig:
     beta: float
     flow_loss: FlowLoss | None
     flow_weight: float | None
-    val_fraction: float
     buffer_chunks: int
     precision: str
     network: str
     mirror: bool
-    val_sequences: tuple[str, ...] = ()
+    val_sequences: tuple[str, ...]
 
     def digest(self, sources: Sequence[tuple[str, str]], data: Sequence[dict] = ()) -> str:
         """sha256 of the configuration (without `epochs` at a constant rate), of the (store, group) sources and of what
@@ -127,7 +125,7 @@ def train(
     amp = autocast_dtype(device_, config.precision)
     groups = open_sources(sources)
     names = [group for _, group in sources]
-    train_chunks, val_chunks = split_chunks(groups, names, config.val_sequences, config.val_fraction, config.seed)
+    train_chunks, val_chunks = split_chunks(groups, names, config.val_sequences)
     height, width = groups[0].shape[2:]
     input_shape = [input_channels(config.encoding), height, width]
     output_size = geometry.TARGET_SIZE[config.rotation]
