@@ -52,7 +52,8 @@ datasets:
     layout: malaga
 
 synth:
-  frames: {quick: 200, paper: 400}
+  frames: {quick: 200, paper: 400}        # per training / validation sequence
+  test_frames: {quick: 800, paper: 1600}  # per test sequence: 08 248 m, 09 579 m, 10 421 m at 800 frames (331 d1 segments)
   width: 620
   height: 188
   seed: 0

@@ -81,7 +81,8 @@ class Dataset:
 
 @dataclass(frozen=True)
 class Synth:
-    frames: int
+    frames: int                       # per training / validation sequence
+    test_frames: int                  # per test sequence: long enough for every KITTI length (100..800 m)
     width: int
     height: int
     seed: int

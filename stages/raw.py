@@ -20,8 +20,10 @@ def run(params: Params) -> None:
         from pipeline.datasets.synthetic import render_dataset
 
         synth = params.synth
-        log.info("render the synthetic world: %d sequences x %d frames", len(spec.sequences), synth.frames)
-        render_dataset(target, sequences=spec.sequences, frames=synth.frames, width=synth.width,
+        frames = {name: synth.test_frames if name in spec.test else synth.frames for name in spec.sequences}
+        log.info("render the synthetic world: %d sequences, %d frames (test sequences %d each)", len(spec.sequences),
+                 sum(frames.values()), synth.test_frames)
+        render_dataset(target, sequences=spec.sequences, frames=frames, width=synth.width,
                        height=synth.height, seed=synth.seed, workers=synth.workers, progress=not quiet())
     elif spec.layout == "malaga":
         from pipeline.datasets.malaga import download_malaga, import_malaga

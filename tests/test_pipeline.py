@@ -32,6 +32,7 @@ TINY = {
     "datasets.synthetic.validation": ["01"],
     "datasets.synthetic.test": ["02"],
     "synth.frames": 60,
+    "synth.test_frames": 60,
     "synth.width": 310,
     "synth.height": 94,
     "datasets.synthetic.size": [150, 47],  # half the network input: checkpoints of 110 MB, not 430

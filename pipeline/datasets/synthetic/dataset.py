@@ -18,7 +18,7 @@ from __future__ import annotations
 import sys
 import time
 import zlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from functools import partial
 from multiprocessing import get_context
@@ -105,28 +105,30 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
               f"({1e3 * seconds / frames:.0f} ms/frame)", file=sys.stderr, flush=True)
 
 
-def render_dataset(root: Path, sequences: Sequence[str] = DEFAULT_SEQUENCES, frames: int = 240, width: int = 620,
-                   height: int = 188, seed: int = 0, workers: int = 1, progress: bool = True,
+def render_dataset(root: Path, sequences: Sequence[str] = DEFAULT_SEQUENCES, frames: int | Mapping[str, int] = 240,
+                   width: int = 620, height: int = 188, seed: int = 0, workers: int = 1, progress: bool = True,
                    supersample: int = 2) -> None:
     """Render all `sequences` into `root`, replacing it atomically (built in a temporary folder).
 
-    workers > 1 renders sequences in parallel processes (spawn start method). Train on 00-07 and
-    test on 08-10, as on KITTI: every sequence has its own world and appearance.
+    frames: per sequence ({name: frames}) or one count for all. workers > 1 renders sequences in
+    parallel processes (spawn start method), the longest first. Every sequence has its own world
+    and appearance.
     """
-    job = partial(_render_into, frames=frames, width=width, height=height, seed=seed, supersample=supersample,
-                  progress=progress)
+    counts = {name: frames[name] if isinstance(frames, Mapping) else frames for name in sequences}
+    job = partial(_render_into, width=width, height=height, seed=seed, supersample=supersample, progress=progress)
+    order = sorted(sequences, key=lambda name: -counts[name])
     with atomic_path(Path(root)) as tmp:
         tmp.mkdir(parents=True)
         if workers > 1 and len(sequences) > 1:
             with ProcessPoolExecutor(min(workers, len(sequences)), mp_context=get_context("spawn")) as pool:
-                list(pool.map(job, [tmp] * len(sequences), sequences))
+                list(pool.map(job, [tmp] * len(order), order, [counts[name] for name in order]))
         else:
-            for name in sequences:
-                job(tmp, name)
+            for name in order:
+                job(tmp, name, counts[name])
 
 
-def _render_into(root: Path, name: str, **kwargs) -> None:
+def _render_into(root: Path, name: str, frames: int, **kwargs) -> None:
     import cv2
 
     cv2.setNumThreads(1)
-    render_sequence(root, name, **kwargs)
+    render_sequence(root, name, frames=frames, **kwargs)
