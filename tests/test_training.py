@@ -422,3 +422,22 @@ def test_retain_freed_memory_on_glibc():
     from pipeline.io import retain_freed_memory
 
     assert retain_freed_memory() == (platform.libc_ver()[0] == "glibc")
+
+
+def test_training_recovers_a_learnable_mapping(tmp_path):
+    """Flow that encodes the motion (u = 2 tz + noise, v = 10 a): ST-VO trained on one sequence predicts
+    tz and a of another, unseen one, within a quarter of their spread."""
+    store = write_store(tmp_path / "map.zarr", {"00_d1": 160, "01_d1": 40}, seed=3)
+    for name in ("00_d1", "01_d1"):  # write_store's tx is the pair index: no flow explains it, zero it
+        group = zarr.open_group(store, mode="a")[name]
+        pose = group["pose_rel"][:]
+        pose[:, 0] = 0.0
+        group["pose_rel"][:] = pose
+    config = train_config("stvo", epochs=12, batch_size=16, lr=1e-3, lr_schedule="cosine", flow_scale=0.5,
+                          beta=20.0, val_sequences=("01",))
+    train([(store, "00_d1"), (store, "01_d1")], tmp_path / "m", config, num_threads=1, progress=False)
+    predicted = Predictor.load(tmp_path / "m" / "model.pt").targets(store, "01_d1")
+    truth = open_flow_group(store, "01_d1").pose_rel
+    for column in (2, 3):  # tz, a
+        rmse = np.sqrt(np.mean((predicted[:, column] - truth[:, column]) ** 2))
+        assert rmse < 0.25 * truth[:, column].std(), (column, rmse, truth[:, column].std())
