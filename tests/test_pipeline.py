@@ -185,10 +185,12 @@ def test_dvc_status_lists_exactly_the_stages_a_change_affects(project):
     flownet = {"flownet_pretrain", "flow_flownet@d1", "flow_flownet@d2", "flow_flownet@d3", "flow_flownet_blur"}
     lsvo_trainings = {f"{stage}@{flow}-lsvo-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")}
     bf_flow = {"flow@bf-d1", "flow@bf-d2", "flow@bf-d3", "flow_blur@bf"}
+    trainings = {f"{stage}@{flow}-{arch}-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")
+                 for arch in ("stvo", "lsvo")}
     with change(params, set_value("profile", "paper")):
-        # FlowNet's width, rate and sizes and LS-VO's epochs differ between the tiny profiles; ST-VO's
-        # epochs and the render do not; the report shows the profile and the epochs
-        assert status(project) == flownet | lsvo_trainings | {"report"}
+        # the paper profile's FlowNet weights, Brox preset, training recipe and networks differ; the world,
+        # its frames, variants and blur, the geometric VO and the evaluation's settings do not
+        assert status(project) == flownet | bf_flow | trainings | {"report"}
     with change(params, set_value("flow.bf.batch_size", 16)):
         assert status(project) == bf_flow
     with change(params, set_value("train.lsvo.lr", 0.0005)):
@@ -283,6 +285,8 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
             a, b = (store[group]["flow"][:].astype(np.int32) for store in stores)
             assert np.abs(a - b).max() <= 2, (path, group)  # int16 steps of 0.01 px
     metrics = [json.loads((p / "data/report/synthetic/metrics.json").read_text()) for p in (other, project)]
+    assert metrics[0].pop("configuration") == metrics[1].pop("configuration")
+    assert len(metrics[0].pop("claims")) == len(metrics[1].pop("claims"))
     for experiment, columns in metrics[1].items():
         for column, values in columns.items():
             for key, value in values.items():
