@@ -55,8 +55,9 @@ run: install
 	mkdir -p benchmarks/results
 	PATH="$(abspath $(VENV))/bin:$$PATH" LSVO_STAGE_LOG="$(abspath benchmarks/results/pipeline_stages.jsonl)" dvc repro
 
-# pytest exits 5 when it collects nothing: that is a failure here, loudly.
+# ruff (pyproject.toml's rules) first; pytest exits 5 when it collects nothing: that is a failure here, loudly.
 test: install
+	$(PY) -m ruff check .
 	$(PY) -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then echo "error: no tests collected" >&2; exit 1; fi; exit $$rc
 
 bench: install

@@ -247,7 +247,7 @@ class Params:
     evaluate: Evaluate
 
     @classmethod
-    def load(cls, path: str | Path = "params.yaml") -> "Params":
+    def load(cls, path: str | Path = "params.yaml") -> Params:
         """Parse and validate `path` for its own profile (every profile is checked)."""
         import yaml
 

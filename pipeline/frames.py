@@ -133,7 +133,7 @@ class FrameStore:
     def close(self) -> None:
         self._h5.close()
 
-    def __enter__(self) -> "FrameStore":
+    def __enter__(self) -> FrameStore:
         return self
 
     def __exit__(self, *exc) -> None:

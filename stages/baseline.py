@@ -16,12 +16,12 @@ import numpy as np
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.datasets.kitti import write_poses
-from pipeline.references.geometric import VoOptions, run_variant
-from pipeline.references.groundplane import GroundOptions
-from pipeline.references.trivial import constant_velocity, zero_motion
 from pipeline.frames import FrameStore
 from pipeline.geometry import pair_targets
 from pipeline.io import atomic_path, map_per_core
+from pipeline.references.geometric import VoOptions, run_variant
+from pipeline.references.groundplane import GroundOptions
+from pipeline.references.trivial import constant_velocity, zero_motion
 from pipeline.variants import blur_radius, gaussian_blur, read_index, select, subsample
 from stages.common import log, open_sequences, progress_bar
 

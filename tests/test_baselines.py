@@ -9,10 +9,10 @@ import pytest
 
 from pipeline.datasets.kitti import open_sequence
 from pipeline.errors import InputError
-from pipeline.references.geometric import VoOptions, iter_images, run_mono_vo, run_variant
-from pipeline.references.groundplane import GroundOptions, fit_plane, ground_scale
 from pipeline.evaluation.kitti_metric import relative_pose_errors
 from pipeline.geometry import relative_pose
+from pipeline.references.geometric import VoOptions, iter_images, run_mono_vo, run_variant
+from pipeline.references.groundplane import GroundOptions, fit_plane, ground_scale
 
 
 @pytest.fixture(scope="module")

@@ -77,7 +77,7 @@ def test_full_disk_is_one_line_error(tmp_path, monkeypatch):
         try:
             raise OSError(errno.ENOSPC, "No space left on device")
         except OSError:
-            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 6499264 vs 6499156")
+            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 6499264 vs 6499156")  # noqa: B904 (torch chains implicitly)
 
     monkeypatch.setattr(pipeline.flow.encode, "write_flow", full)
     frame = tmp_path / "a.png"

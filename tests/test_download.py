@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_datasets import kitti_files, malaga_files, pose_text, write_files
 
 from pipeline.datasets import download, kitti, malaga
 from pipeline.errors import InputError
-from test_datasets import kitti_files, malaga_files, pose_text, write_files
 
 
 class _Handler(http.server.BaseHTTPRequestHandler):

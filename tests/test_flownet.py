@@ -13,12 +13,18 @@ from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
 from pipeline.flow.flownet import flownet_flow, import_checkpoint, load_checkpoint, network_size
 from pipeline.flow.flownet.checkpoints import NORMALISATIONS, make_checkpoint, save_checkpoint
-from pipeline.io import sha256_file
 from pipeline.flow.flownet.correlation import correlate, correlation_offsets
 from pipeline.flow.flownet.networks import Layout, build_flownet, normalise_pair
 from pipeline.flow.flownet.pretrain import (
-    chairs_test_pairs, flip, learning_rate, mean_epe, multiscale_epe, pretrain, resume_path,
+    chairs_test_pairs,
+    flip,
+    learning_rate,
+    mean_epe,
+    multiscale_epe,
+    pretrain,
+    resume_path,
 )
+from pipeline.io import sha256_file
 
 ROOT = Path(__file__).resolve().parents[1]
 

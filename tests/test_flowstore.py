@@ -19,7 +19,13 @@ import zarr
 from pipeline.datasets.sequence import RawSequence
 from pipeline.errors import InputError
 from pipeline.flowstore import (
-    compute_store, info_table, list_groups, open_dask, open_flow_group, open_xarray, show_png,
+    compute_store,
+    info_table,
+    list_groups,
+    open_dask,
+    open_flow_group,
+    open_xarray,
+    show_png,
 )
 from pipeline.frames import FrameStore, write_frame_store
 from pipeline.geometry import pair_targets, target_to_pose, to_homogeneous

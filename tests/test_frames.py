@@ -8,7 +8,15 @@ import pytest
 from pipeline.datasets.kitti import open_sequence, read_poses, write_poses
 from pipeline.errors import InputError
 from pipeline.frames import FrameStore, write_frame_store
-from pipeline.variants import build_index, gaussian_blur, read_index, select, step_of, write_blurred_variant, write_index
+from pipeline.variants import (
+    build_index,
+    gaussian_blur,
+    read_index,
+    select,
+    step_of,
+    write_blurred_variant,
+    write_index,
+)
 
 
 def test_frame_store_layout_and_values(tiny_kitti, tmp_path):

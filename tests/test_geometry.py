@@ -9,8 +9,19 @@ import numpy as np
 import pytest
 
 from pipeline.geometry import (
-    chain, euler_zyx_to_matrix, invert, matrix_to_euler_zyx, matrix_to_quaternion, pair_targets, pose_to_target,
-    quaternion_to_matrix, relative_pose, scale_intrinsics, target_to_pose, to_homogeneous, trajectory_from_targets,
+    chain,
+    euler_zyx_to_matrix,
+    invert,
+    matrix_to_euler_zyx,
+    matrix_to_quaternion,
+    pair_targets,
+    pose_to_target,
+    quaternion_to_matrix,
+    relative_pose,
+    scale_intrinsics,
+    target_to_pose,
+    to_homogeneous,
+    trajectory_from_targets,
 )
 
 

@@ -54,9 +54,9 @@ def test_paper_profile_refuses_to_self_pretrain_flownet(paper):
 def test_paper_profile_runs_on_public_weights(paper, tmp_path):
     """A random-weights FlowNetS in FlowNetPytorch's layout, imported as a user would: the stage accepts
     it and the FlowNet flow of the paper profile's network size comes out finite at the frame size."""
-    from lsvo_cli import app
     from typer.testing import CliRunner
 
+    from lsvo_cli import app
     from pipeline.flow import compute_flow
     from pipeline.flow.flownet.pretrain import pretrain
 

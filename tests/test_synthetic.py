@@ -120,7 +120,7 @@ def test_projected_poles_land_where_rendered():
     for k in (0, 15, 29):
         _, depth = render_frame(scene, trajectory.poses[k], K, W, H)
         world_to_cam = invert(trajectory.poses[k])
-        for x, z, radius, y_top, y_bottom, *_ in scene.cylinders:
+        for x, z, radius, _y_top, _y_bottom, *_ in scene.cylinders:
             point = world_to_cam @ np.array([x, CAMERA_HEIGHT - 1.0, z, 1.0])  # axis, 1 m above the road
             if point[2] < 2.0:
                 continue
@@ -225,7 +225,7 @@ def test_driving_pairs_are_exact_and_do_not_depend_on_threads(tiny):
 
     pairs = driving_pairs(tiny, ["00", "05"], 80, 24, 6, steps=(2,), seed=3, workers=2)
     serial = driving_pairs(tiny, ["00", "05"], 80, 24, 6, steps=(2,), seed=3, workers=1)
-    for (a, b, flow), (a1, b1, flow1) in zip(pairs, serial):
+    for (a, b, flow), (a1, _b1, flow1) in zip(pairs, serial):
         np.testing.assert_array_equal(a, a1)
         np.testing.assert_array_equal(flow, flow1)
         assert a.shape == b.shape == (24, 80, 3) and flow.shape == (2, 24, 80) and flow.dtype == np.float32
@@ -236,7 +236,7 @@ def test_driving_pairs_are_exact_and_do_not_depend_on_threads(tiny):
     found = 0
     for i in range(N - 2):
         first = resize(cv2.imread(str(seq.image_paths[i]))[..., ::-1], 80, 24)
-        for a, b, flow in pairs:
+        for a, _b, flow in pairs:
             if np.array_equal(a, first):
                 truth, valid = gt_flow_at_size(depth[i], seq.poses[i], seq.poses[i + 2], seq.camera[:, :3], 80, 24,
                                                depth[i + 2])

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 import zarr
-
 from conftest import train_config
+
 from pipeline.datasets.kitti import read_poses
 from pipeline.errors import InputError
 from pipeline.flowstore import open_flow_group
@@ -22,7 +22,15 @@ from pipeline.geometry import pose_to_target, target_to_pose, trajectory_from_ta
 from pipeline.schedule import learning_rate
 from pipeline.vo.checkpoints import load_checkpoint
 from pipeline.vo.device import cpu_has_native_bf16
-from pipeline.vo.loader import ChunkLoader, batch_transform, data_identity, mirror_pairs, open_sources, prefetch, split_chunks
+from pipeline.vo.loader import (
+    ChunkLoader,
+    batch_transform,
+    data_identity,
+    mirror_pairs,
+    open_sources,
+    prefetch,
+    split_chunks,
+)
 from pipeline.vo.predict import Predictor, predict_targets, predict_to_file, predict_trajectory
 from pipeline.vo.train import train
 

@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 from pipeline.experiments import TRIVIAL_LABELS, colour
 from pipeline.geometry import to_homogeneous
 
+
 def _figure(width: float, height: float, columns: int = 1) -> tuple[Figure, np.ndarray]:
     fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)

@@ -28,9 +28,9 @@ from typing import Literal
 import numpy as np
 from matplotlib.figure import Figure
 
-from pipeline.experiments import TEST_VARIANTS, TRIVIAL_LABELS, variant_label
 from pipeline.evaluation.aggregate import spread
 from pipeline.evaluation.plots import error_figure, loss_figure, png_bytes, trajectory_figure
+from pipeline.experiments import TEST_VARIANTS, TRIVIAL_LABELS, variant_label
 from pipeline.io import atomic_path
 
 METHODS: tuple[str, ...] = (

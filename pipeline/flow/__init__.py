@@ -77,7 +77,7 @@ def _method(method: str, device, params: dict):
     if method == "bf":
         import torch
 
-        from .brox import brox_params, brox_flow
+        from .brox import brox_flow, brox_params
 
         settings = brox_params(params.pop("preset", "pipeline"), **{k: v for k, v in params.items() if k != "backend"})
         backend = params.get("backend", "auto")

@@ -27,12 +27,23 @@ import zarr
 import pipeline
 from pipeline.errors import InputError
 from pipeline.flowstore.layout import (
-    CODEC, DEFAULT_ENCODING, ENCODINGS, LAYOUT, POSE_FIELDS, clean_partials, consolidate, encode, frame_store_checksum,
-    open_root, present_chunks, value_limit, zarr_store,
+    CODEC,
+    DEFAULT_ENCODING,
+    ENCODINGS,
+    LAYOUT,
+    POSE_FIELDS,
+    clean_partials,
+    consolidate,
+    encode,
+    frame_store_checksum,
+    open_root,
+    present_chunks,
+    value_limit,
+    zarr_store,
 )
 from pipeline.frames import FrameStore
-from pipeline.io import interactive, sha256_file
 from pipeline.geometry import pair_targets
+from pipeline.io import interactive, sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -351,7 +362,8 @@ def _run(jobs: list[ChunkJob], flow_fn: FlowFn | None, scheduler: str | None, wo
         tasks = [dask.delayed(compute_chunk, pure=False)(job, flow_fn, max(1, cores // workers)) for job in jobs]
         with _restored_threads(), _progress_bar(show):
             return list(dask.compute(*tasks, scheduler="threads", num_workers=workers))
-    from distributed import Client, LocalCluster, progress as distributed_progress
+    from distributed import Client, LocalCluster
+    from distributed import progress as distributed_progress
 
     with contextlib.ExitStack() as stack:
         if scheduler == "processes":

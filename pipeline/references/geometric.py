@@ -28,8 +28,8 @@ import numpy as np
 
 from pipeline.datasets.sequence import RawSequence, read_image
 from pipeline.errors import InputError
-from pipeline.references.groundplane import GroundOptions, ground_scale
 from pipeline.geometry import chain, relative_pose, to_homogeneous
+from pipeline.references.groundplane import GroundOptions, ground_scale
 
 Scale = Literal["ground", "gt"]
 

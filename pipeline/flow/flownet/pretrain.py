@@ -24,7 +24,7 @@ from pipeline.io import interactive, progress_bar, retain_freed_memory
 from pipeline.schedule import learning_rate, set_learning_rate
 
 from . import default_device, infer_flow
-from .checkpoints import NORMALISATIONS, read_torch_file, checkpoint_info, make_checkpoint, save_checkpoint
+from .checkpoints import NORMALISATIONS, checkpoint_info, make_checkpoint, read_torch_file, save_checkpoint
 from .networks import DIV_FLOW, SIZE_MULTIPLE, FlowNetBase, Layout, build_flownet, normalise_pair
 
 log = logging.getLogger(__name__)
