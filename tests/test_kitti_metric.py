@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from trajectories import straight, yaw
 
 from pipeline.datasets.kitti import write_poses
 from pipeline.errors import InputError
@@ -14,21 +15,6 @@ from pipeline.evaluation import kitti_metric as km
 from pipeline.evaluation import odometry_io
 from pipeline.geometry import pair_targets
 from pipeline.references.trivial import constant_velocity, zero_motion
-
-
-def straight(n: int, step: float = 1.0) -> np.ndarray:
-    """(n, 4, 4) camera driving straight ahead (+z), `step` metres per frame."""
-    poses = np.repeat(np.eye(4)[None], n, axis=0)
-    poses[:, 2, 3] = step * np.arange(n)
-    return poses
-
-
-def yaw(angle: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations about the camera's y axis (heading for a KITTI camera)."""
-    c, s = np.cos(angle), np.sin(angle)
-    rot = np.zeros(np.shape(angle) + (3, 3))
-    rot[..., 0, 0], rot[..., 0, 2], rot[..., 1, 1], rot[..., 2, 0], rot[..., 2, 2] = c, s, 1.0, -s, c
-    return rot
 
 
 def planar_curve(n: int = 1300, step: float = 0.9) -> np.ndarray:

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from trajectories import drive as curve
 from typer.testing import CliRunner
 
 from lsvo_cli import app
@@ -13,16 +14,6 @@ from pipeline.datasets.kitti import write_poses
 from pipeline.evaluation.odometry_io import read_evaluation
 
 runner = CliRunner()
-
-
-def curve(n: int = 1100) -> np.ndarray:
-    """(n, 4, 4) planar drive, 1 m a frame, slowly turning."""
-    heading = 0.5 * np.sin(np.arange(n) / 120.0)
-    poses = np.repeat(np.eye(4)[None], n, axis=0)
-    c, s = np.cos(heading), np.sin(heading)
-    poses[:, 0, 0], poses[:, 0, 2], poses[:, 2, 0], poses[:, 2, 2] = c, s, -s, c
-    poses[1:, :3, 3] = np.cumsum(poses[:-1, :3, 2], axis=0)
-    return poses
 
 
 def scaled(poses: np.ndarray, factor: float) -> np.ndarray:

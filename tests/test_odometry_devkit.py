@@ -6,16 +6,11 @@ import re
 
 import numpy as np
 import pytest
+from trajectories import straight
 
 from pipeline.evaluation import kitti_metric as km
 from pipeline.evaluation import odometry_io
 from pipeline.evaluation.devkit_files import devkit_files, write_devkit_files
-
-
-def straight(n: int, step: float = 1.0) -> np.ndarray:
-    poses = np.repeat(np.eye(4)[None], n, axis=0)
-    poses[:, 2, 3] = step * np.arange(n)
-    return poses
 
 
 def files_of(pairs: dict, **kwargs) -> dict[str, str]:

@@ -4,24 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from trajectories import straight, yaw
 
 from pipeline.errors import InputError
 from pipeline.evaluation import kitti_metric as km
 from pipeline.evaluation.trajectory import align_trajectory
-
-
-def straight(n: int, step: float = 1.0) -> np.ndarray:
-    """(n, 4, 4) camera driving straight ahead (+z), `step` metres per frame."""
-    poses = np.repeat(np.eye(4)[None], n, axis=0)
-    poses[:, 2, 3] = step * np.arange(n)
-    return poses
-
-
-def yaw(angle: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    rot = np.zeros(np.shape(angle) + (3, 3))
-    rot[..., 0, 0], rot[..., 0, 2], rot[..., 1, 1], rot[..., 2, 0], rot[..., 2, 2] = c, s, 1.0, -s, c
-    return rot
 
 
 def curve(n: int = 1300, step: float = 0.9) -> np.ndarray:

@@ -11,19 +11,10 @@ import subprocess
 
 import numpy as np
 import pytest
+from trajectories import drive
 
 from pipeline.evaluation import kitti_metric as km
 from pipeline.evaluation.report import FAIL, METHODS, RunResult, build_report
-
-
-def drive(n: int = 1100) -> np.ndarray:
-    """(n, 4, 4) planar drive, 1 m a frame, slowly turning."""
-    heading = 0.5 * np.sin(np.arange(n) / 120.0)
-    poses = np.repeat(np.eye(4)[None], n, axis=0)
-    c, s = np.cos(heading), np.sin(heading)
-    poses[:, 0, 0], poses[:, 0, 2], poses[:, 2, 0], poses[:, 2, 2] = c, s, -s, c
-    poses[1:, :3, 3] = np.cumsum(poses[:-1, :3, 2], axis=0)
-    return poses
 
 
 def estimate(poses: np.ndarray, factor: float, heading_noise: float = 0.0) -> np.ndarray:

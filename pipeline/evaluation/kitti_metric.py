@@ -415,22 +415,12 @@ def evaluate_detailed(
     return Evaluation(result, aligned, {name: part.segments for name, part in parts.items()})
 
 
-def evaluate_sequences(
-    pairs: Mapping[str, tuple[np.ndarray, np.ndarray]],
-    mode: Mode = "float64",
-    fps: float = 10.0,
-    *,
-    step: int = 1,
-    lengths: Sequence[float] = LENGTHS_M,
-    align: Method = "none",
-    align_frames: int | None = None,
-    align_origin: bool = False,
-    rpe_delta_frames: int = 1,
-    rpe_delta_m: float = 100.0,
-) -> dict:
+def evaluate_sequences(pairs: Mapping[str, tuple[np.ndarray, np.ndarray]], mode: Mode = "float64",
+                       fps: float = 10.0, **options) -> dict:
     """Evaluate {name: (gt, est)} trajectories (N, 3|4, 4); pooled in sorted name order (the devkit's 00..21).
 
-    mode: float64 | devkit (KITTI metric arithmetic); fps: frame rate of the recording; step: the
+    `evaluate_detailed`'s result; options are its keywords. mode: float64 | devkit (KITTI metric
+    arithmetic); fps: frame rate of the recording; step: the
     sequences keep every step-th frame of it (speeds and segment starts, module docstring); lengths:
     nominal segment lengths (m); align / align_frames / align_origin: alignment of each estimate
     (``trajectory.align_trajectory``), before every metric; rpe_delta_frames / rpe_delta_m: RPE deltas.
@@ -443,6 +433,4 @@ def evaluate_sequences(
     "alignment": Similarity.as_dict(), "projected_rotations"}}}. A sequence under the shortest
     length has segments 0 and None means.
     """
-    return evaluate_detailed(pairs, mode, fps, step=step, lengths=lengths, align=align, align_frames=align_frames,
-                             align_origin=align_origin, rpe_delta_frames=rpe_delta_frames,
-                             rpe_delta_m=rpe_delta_m).result
+    return evaluate_detailed(pairs, mode, fps, **options).result
