@@ -358,8 +358,9 @@ def _convert(tp: Any, value: Any, where: str, path: Path) -> Any:
     if origin is dict:
         if not isinstance(value, dict):
             _fail(path, where, f"expected a mapping, got {value!r}")
-        return {k: _convert(args[1], v, f"{where}.{k}", path, ) if not dataclasses.is_dataclass(args[1])
-                else _dataclass(args[1], v, f"{where}.{k}", path, key=k) for k, v in value.items()}
+        if dataclasses.is_dataclass(args[1]):
+            return {k: _dataclass(args[1], v, f"{where}.{k}", path, key=k) for k, v in value.items()}
+        return {k: _convert(args[1], v, f"{where}.{k}", path) for k, v in value.items()}
     ok = {bool: isinstance(value, bool), int: isinstance(value, int) and not isinstance(value, bool),
           float: isinstance(value, (int, float)) and not isinstance(value, bool), str: isinstance(value, str)}
     if not ok.get(tp, False):

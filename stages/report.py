@@ -16,12 +16,12 @@ from pipeline.versions import library_versions
 from stages.common import log
 
 
-def configuration(params: Params) -> dict:
+def configuration(params: Params, facts: dict[str, dict]) -> dict:
     """What produced the report: profile, data, the training recipe, the FlowNet weights, where and in which
-    precision every run trained and predicted (its predictions' run.json), and the library versions."""
+    precision every run trained and predicted (`facts`: each run's run.json by run name), and the library
+    versions."""
     train, spec = params.train, params.test_data
     weights = Path(params.flow.flownet.checkpoint)
-    runs = experiments.runs(train.flows, train.archs, train.seeds)
     return {
         "profile": params.profile, "dataset": spec.name, "train_dataset": params.train_dataset,
         "test_sequences": " ".join(spec.test), "seeds": train.seeds,
@@ -31,7 +31,7 @@ def configuration(params: Params) -> dict:
         "bf_preset": params.flow.bf.preset,
         "bf_backend": "numba on a CPU, torch on CUDA (brox backend 'auto')",
         "flownet_weights_sha256": sha256_file(weights) if weights.is_file() else "absent",
-        "runs": {run.name: _provenance(experiments.predictions_dir(spec.name, run)) for run in runs},
+        "runs": {name: _provenance(run_facts) for name, run_facts in facts.items()},
         "geometric": geometric_priors(params),
         "model_selection": "the last epoch (validation losses per epoch: the training curves)",
         "validation": " ".join(params.train_data.validation) or "none",
@@ -53,28 +53,25 @@ def geometric_priors(params: Params) -> dict:
     return {"scale": scale, **held}
 
 
-def _provenance(folder: Path) -> str:
-    """'trained on cpu in float32, predicted on cpu in float32' from a predictions folder's run.json."""
-    facts = _run_facts(folder)
+def _provenance(facts: dict) -> str:
+    """'trained on cpu in float32, predicted on cpu in float32' from a run's run.json."""
     return (f"trained on {facts['train']['device']} in {facts['train']['precision']}, "
             f"predicted on {facts['predict']['device']} in {facts['predict']['precision']}")
 
 
-def _run_facts(folder: Path) -> dict:
-    return json.loads((folder / "run.json").read_text())
-
-
-def histories(params: Params) -> dict[str, dict[str, list[dict]]]:
-    """{training set: {'LS-VO (BF) s0': per-epoch losses}} of every run, from its predictions' run.json."""
+def histories(runs: list[experiments.Run], facts: dict[str, dict]) -> dict[str, dict[str, list[dict]]]:
+    """{training set: {'LS-VO (BF) s0': per-epoch losses}} of every run."""
     out: dict[str, dict[str, list[dict]]] = {}
-    for run in experiments.runs(params.train.flows, params.train.archs, params.train.seeds):
-        facts = _run_facts(experiments.predictions_dir(params.test_data.name, run))
-        out.setdefault(run.training, {})[f"{run.label} s{run.seed}"] = facts["history"]
+    for run in runs:
+        out.setdefault(run.training, {})[f"{run.label} s{run.seed}"] = facts[run.name]["history"]
     return out
 
 
 def run(params: Params) -> None:
     spec, train = params.test_data, params.train
+    runs = experiments.runs(train.flows, train.archs, train.seeds)
+    facts = {run.name: json.loads((experiments.predictions_dir(spec.name, run) / "run.json").read_text())
+             for run in runs}
     gt = variant_ground_truth(experiments.variant_index(spec.name), spec.test, experiments.TEST_VARIANTS)
     results = []
     for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds,
@@ -85,6 +82,6 @@ def run(params: Params) -> None:
         results.append(RunResult(item.label, item.variant, read_evaluation(item.evaluation),
                                  read_trajectories(item.predictions, gt[item.variant], item.variant), seed=item.seed))
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
-                         f"LS-VO reproduction on {spec.name} ({params.profile} profile)", configuration(params),
-                         histories(params))
+                         f"LS-VO reproduction on {spec.name} ({params.profile} profile)",
+                         configuration(params, facts), histories(runs, facts))
     log.info("report: %s", ", ".join(str(p) for p in paths.values()))
