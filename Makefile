@@ -10,7 +10,7 @@ export DVC_NO_ANALYTICS := 1
 # processes would compile numpy, zarr, dask, numba, typer... from source again (about 1 s a stage).
 unexport PYTHONDONTWRITEBYTECODE
 
-.PHONY: install lock run test bench clean
+.PHONY: install lock run study test bench clean
 
 # requirements.lock pins every dependency of the project and of its dev extra, with hashes (make
 # lock). Torch is not in it (nor triton, nvidia-*, cuda-*: only its CUDA build needs them): pip takes
@@ -54,6 +54,13 @@ install: $(VENV)/.installed
 run: install
 	mkdir -p benchmarks/results
 	PATH="$(abspath $(VENV))/bin:$$PATH" LSVO_STAGE_LOG="$(abspath benchmarks/results/pipeline_stages.jsonl)" dvc repro
+
+# The study profile as a DVC experiment in this workspace: params.yaml keeps profile study and three
+# seeds afterwards (`git checkout params.yaml` returns to quick; both stay in DVC's run cache).
+study: install
+	mkdir -p benchmarks/results
+	PATH="$(abspath $(VENV))/bin:$$PATH" LSVO_STAGE_LOG="$(abspath benchmarks/results/pipeline_stages.jsonl)" \
+	  dvc exp run -S profile=study -S 'train.seeds=[0,1,2]'
 
 # ruff (pyproject.toml's rules) first; pytest exits 5 when it collects nothing: that is a failure here, loudly.
 test: install

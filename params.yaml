@@ -1,11 +1,15 @@
 # Every knob of the pipeline, grouped by stage. A value written as {quick: A, paper: B} depends on
-# the profile; everything else holds for all profiles.
-#   quick  (default): the whole paper on the built-in synthetic world, on a 2-core CPU in minutes.
+# the profile (a study entry where it has one, else study takes the quick value); everything else
+# holds for all profiles.
+#   quick  (default): the whole paper on the built-in synthetic world, one seed, on a 2-core CPU in
+#                     about 20 minutes: it cannot rank methods (one seed has no spread).
+#   study           : quick's world and settings, 3 seeds, trainings long enough for the validation loss
+#                     to flatten, within 100 minutes on 2 cores (`make study`: it sets train.seeds too).
 #   paper           : the paper's settings (full sequences, full epochs) for a GPU machine.
 # Switch with e.g. `dvc exp run -S dataset=kitti -S train_dataset=kitti -S profile=paper`.
 dataset: synthetic        # the dataset flow, prediction and evaluation run on (a key of `datasets`)
 train_dataset: synthetic  # the dataset the networks train on (kitti-mini: synthetic, a sim-to-real transfer)
-profile: quick            # quick | paper
+profile: quick            # quick | study | paper
 
 datasets:
   synthetic:
@@ -52,8 +56,11 @@ datasets:
     layout: malaga
 
 synth:
-  frames: {quick: 200, paper: 400}        # per training / validation sequence
-  test_frames: {quick: 800, paper: 1600}  # per test sequence: 08 248 m, 09 579 m, 10 421 m at 800 frames (331 d1 segments)
+  frames: {quick: 200, paper: 400}        # per sequence, unless sequence_frames names it
+  sequence_frames:                        # the test sequences: 08 248 m, 09 979 m, 10 421 m (every length 100..800 m)
+    "08": {quick: 800, paper: 1600}
+    "09": {quick: 1300, paper: 1600}
+    "10": {quick: 800, paper: 1600}
   width: 620
   height: 188
   seed: 0
@@ -100,7 +107,7 @@ flownet:                  # the FlowNet weights of flow.flownet.checkpoint
 train:
   flows: [bf, flownet]    # flow stores the networks train on: one report column per flow x arch
   archs: [stvo, lsvo]
-  seeds: [0]              # one training run per seed (a DVC matrix axis); the report gives mean +- std
+  seeds: [0]              # one training run per seed (a DVC matrix axis); the report gives mean +- std (study: [0, 1, 2])
   encoding:               # per flow: raw (u, v) | color (the colour wheel, 3 channels; the paper's BF networks)
     bf: {quick: raw, paper: color}
     flownet: raw
@@ -115,7 +122,7 @@ train:
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
-    epochs: {quick: 3, paper: 100}   # quick: the CPU budget (17 s an epoch of d1, 27 s of d1+d3, on 2 cores)
+    epochs: {quick: 3, study: 8, paper: 100}   # quick: the CPU budget (17 s an epoch of d1, 27 s of d1+d3, on 2 cores)
     batch_size: 32
     lr: 0.001
     lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (per batch, to 0 at the last epoch)
@@ -124,7 +131,7 @@ train:
     flow_loss: {quick: signed, paper: clipped}   # pixel-wise RMSLE: signed | clipped at 1e-7 (the published code)
     pose_loss: paper      # paper | published
   stvo:
-    epochs: {quick: 3, paper: 100}   # as many as LS-VO's: both networks see the data equally often
+    epochs: {quick: 3, study: 8, paper: 100}   # as many as LS-VO's: both networks see the data equally often
     batch_size: 32
     lr: 0.001
     lr_schedule: {quick: cosine, paper: constant}

@@ -20,8 +20,10 @@ from typing import Any, Literal, Union
 
 from pipeline.errors import InputError
 
-PROFILES = ("quick", "paper")
-Profile = Literal["quick", "paper"]
+PROFILES = ("quick", "study", "paper")
+Profile = Literal["quick", "study", "paper"]
+FALLBACK = {"study": "quick"}
+STUDY_SEEDS = 3  # the study profile's spread rests on at least this many training seeds  # a {quick: ..., paper: ...} value without a study entry gives study the quick one
 FlowMethod = Literal["bf", "dis", "farneback"]
 TrainedFlow = Literal["bf", "dis", "farneback", "flownet"]
 Arch = Literal["stvo", "lsvo"]
@@ -29,12 +31,14 @@ Schedule = Literal["constant", "cosine"]
 
 
 def resolve(value: Any, profile: str) -> Any:
-    """Replace every {quick: ..., paper: ...} mapping by its `profile` entry, recursively."""
+    """Replace every {quick: ..., paper: ...} mapping by its `profile` entry (study: its quick entry when
+    it has none), recursively."""
     if isinstance(value, dict):
         if value and set(value) <= set(PROFILES):
-            if profile not in value:
+            chosen = profile if profile in value else FALLBACK.get(profile)
+            if chosen not in value:
                 raise ValueError(f"no {profile!r} value in {value}")
-            return resolve(value[profile], profile)
+            return resolve(value[chosen], profile)
         return {k: resolve(v, profile) for k, v in value.items()}
     if isinstance(value, list):
         return [resolve(v, profile) for v in value]
@@ -81,8 +85,12 @@ class Dataset:
 
 @dataclass(frozen=True)
 class Synth:
-    frames: int                       # per training / validation sequence
-    test_frames: int                  # per test sequence: long enough for every KITTI length (100..800 m)
+    frames: int                       # per sequence, unless sequence_frames names it
+    sequence_frames: dict[str, int]   # per-sequence exceptions: test sequences long enough for 100..800 m
+
+    def frames_of(self, sequence: str) -> int:
+        """Frames rendered for `sequence`."""
+        return self.sequence_frames.get(sequence, self.frames)
     width: int
     height: int
     seed: int
@@ -264,6 +272,9 @@ class Params:
         if profile not in PROFILES:
             raise InputError(f"{path}: profile: expected one of {', '.join(PROFILES)}, got {profile!r}")
         parsed = {name: _parse_profile(cls, data, name, path) for name in PROFILES}
+        if profile == "study" and len(parsed[profile].train.seeds) < STUDY_SEEDS:
+            raise InputError(f"{path}: train.seeds: the study profile needs at least {STUDY_SEEDS} seeds, got "
+                             f"{parsed[profile].train.seeds} (`make study` sets them)")
         return dataclasses.replace(parsed[profile], profile=profile)
 
     def spec(self, name: str | None = None) -> Dataset:

@@ -20,9 +20,9 @@ def run(params: Params) -> None:
         from pipeline.datasets.synthetic import render_dataset
 
         synth = params.synth
-        frames = {name: synth.test_frames if name in spec.test else synth.frames for name in spec.sequences}
-        log.info("render the synthetic world: %d sequences, %d frames (test sequences %d each)", len(spec.sequences),
-                 sum(frames.values()), synth.test_frames)
+        frames = {name: synth.frames_of(name) for name in spec.sequences}
+        log.info("render the synthetic world: %d sequences, %d frames (%s)", len(spec.sequences),
+                 sum(frames.values()), ", ".join(f"{k} {v}" for k, v in frames.items()))
         render_dataset(target, sequences=spec.sequences, frames=frames, width=synth.width,
                        height=synth.height, seed=synth.seed, workers=synth.workers, progress=not quiet())
     elif spec.layout == "malaga":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -15,16 +16,44 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_resolve_profile_values():
-    value = {"epochs": {"quick": 2, "paper": 100}, "lr": 0.001, "sizes": [{"quick": 1, "paper": 2}]}
+    value = {"epochs": {"quick": 2, "study": 8, "paper": 100}, "lr": 0.001, "sizes": [{"quick": 1, "paper": 2}]}
     assert resolve(value, "quick") == {"epochs": 2, "lr": 0.001, "sizes": [1]}
     assert resolve(value, "paper") == {"epochs": 100, "lr": 0.001, "sizes": [2]}
+    assert resolve(value, "study") == {"epochs": 8, "lr": 0.001, "sizes": [1]}  # quick's where study has none
+
+
+def test_study_profile_is_quick_with_longer_trainings_and_three_seeds(tmp_path):
+    text = (ROOT / "params.yaml").read_text().replace("profile: quick ", "profile: study ")
+    (tmp_path / "one-seed.yaml").write_text(text)
+    with pytest.raises(InputError, match=r"one-seed.yaml: train.seeds: the study profile needs at least 3 seeds"):
+        Params.load(tmp_path / "one-seed.yaml")
+    (tmp_path / "study.yaml").write_text(text.replace("  seeds: [0] ", "  seeds: [0, 1, 2] "))
+    study, quick = Params.load(tmp_path / "study.yaml"), Params.load(ROOT / "params.yaml")
+    assert study.train.seeds == [0, 1, 2] and study.train.lsvo.epochs > quick.train.lsvo.epochs
+    assert study.train.stvo.epochs == study.train.lsvo.epochs
+    for section in ("synth", "flow", "flownet", "baseline", "blur", "variants"):  # the same world and stores
+        assert getattr(study, section) == getattr(quick, section), section
+
+
+def test_synthetic_test_sequences_are_long_enough_for_every_kitti_length():
+    from pipeline.datasets.synthetic.dataset import sequence_trajectory
+
+    params = Params.load(ROOT / "params.yaml")
+    spec = params.spec("synthetic")
+    assert [params.synth.frames_of(name) for name in spec.train] == [params.synth.frames] * len(spec.train)
+    lengths = {}
+    for name in spec.test:
+        poses = sequence_trajectory(name, params.synth.frames_of(name), params.synth.seed).poses
+        lengths[name] = float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
+    assert max(lengths.values()) > 900, lengths  # 800 m segments exist (KITTI's longest length)
+    assert min(lengths.values()) > 200, lengths
 
 
 def test_project_params_load_for_every_profile_and_dataset(tmp_path):
     text = (ROOT / "params.yaml").read_text()
-    for profile in ("quick", "paper"):
+    for profile in ("quick", "study", "paper"):
         path = tmp_path / f"{profile}.yaml"
-        path.write_text(text.replace("profile: quick ", f"profile: {profile} "))
+        path.write_text(text.replace("profile: quick ", f"profile: {profile} ").replace("  seeds: [0] ", "  seeds: [0, 1, 2] "))
         params = Params.load(path)
         assert params.profile == profile
         for spec in params.datasets.values():
@@ -67,7 +96,7 @@ def with_value(tmp_path: Path, dotted: str, value) -> Path:
     ("train.lsvo.bta", 20, "train.lsvo.bta: unknown key (did you mean 'beta'?)"),
     ("train.lsvo.beta", ..., "train.lsvo.beta: missing"),
     ("dataset", "kiti", "dataset: unknown dataset 'kiti' (did you mean 'kitti'?)"),
-    ("profile", "fast", "profile: expected one of quick, paper, got 'fast'"),
+    ("profile", "fast", "profile: expected one of quick, study, paper, got 'fast'"),
     ("train.lsvo.epochs", {"quick": 3}, "no 'paper' value in {'quick': 3}"),
     ("datasets.kitti.test", ["08", "11"], "datasets.kitti: train/validation/test sequences 11 not in its sequences"),
     ("datasets.synthetic.validation", ["07", "08"], "datasets.synthetic: sequences 08 in two of train/validation/test"),

@@ -8,6 +8,7 @@ copy of the project with a tiny params.yaml.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -27,12 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 TINY = {
-    "datasets.synthetic.sequences": ["00", "01", "02"],
+    "datasets.synthetic.sequences": ["00", "01", "09"],
     "datasets.synthetic.train": ["00"],
     "datasets.synthetic.validation": ["01"],
-    "datasets.synthetic.test": ["02"],
+    "datasets.synthetic.test": ["09"],
     "synth.frames": 60,
-    "synth.test_frames": 60,
+    "synth.sequence_frames": {"09": 150},  # 165 m: every evaluation has 100 m segments
     "synth.width": 310,
     "synth.height": 94,
     "datasets.synthetic.size": [150, 47],  # half the network input: checkpoints of 110 MB, not 430
@@ -139,10 +140,18 @@ def test_pipeline_outputs(project):
     assert all(value.startswith("trained on cpu in ") for value in config["runs"].values())
     assert config["versions"]["numpy"] == np.__version__ and len(config["flownet_weights_sha256"]) == 64
     for run in ("bf-lsvo-d1-s0", "flownet-stvo-d1-s0"):
-        poses = (project / f"data/predictions/synthetic/{run}/02_d1.txt").read_text().splitlines()
-        assert len(poses) == 60 and all(len(p.split()) == 12 for p in poses)
-    d2 = (project / "data/predictions/synthetic/bf-lsvo-d1d3-s0/02_d2blur.txt").read_text().splitlines()
-    assert len(d2) == 30
+        poses = (project / f"data/predictions/synthetic/{run}/09_d1.txt").read_text().splitlines()
+        assert len(poses) == 150 and all(len(p.split()) == 12 for p in poses)
+    d2 = (project / "data/predictions/synthetic/bf-lsvo-d1d3-s0/09_d2blur.txt").read_text().splitlines()
+    assert len(d2) == 75
+    for variant in ("d1", "d2", "d2 + blur"):
+        cells = metrics[variant]
+        zero = cells["zero motion"]["t_err_pct"]
+        for column, cell in cells.items():
+            assert cell["segments"] > 0 and math.isfinite(cell["t_err_pct"]), (variant, column)
+            assert math.isfinite(cell["r_err_deg_per_m"]), (variant, column)
+            if column.startswith(("ST-VO", "LS-VO")):
+                assert cell["t_err_pct"] < zero, (variant, column, cell["t_err_pct"], zero)
 
 
 def test_second_repro_does_nothing(project):
@@ -244,14 +253,14 @@ def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
         lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
         assert len(lines) == 1 and named in lines[0], result.stderr[-2000:]
         assert frames.read_bytes() == before  # nothing half-written, nothing replaced
-    chunk = project / "data/flow/synthetic/bf/d1.zarr/02_d1/flow/c/0/0/0/0"
+    chunk = project / "data/flow/synthetic/bf/d1.zarr/09_d1/flow/c/0/0/0/0"
     saved = chunk.read_bytes()
     chunk.unlink()
     try:
         result = lsvo(project, "predict", "--run", "bf-stvo-d1-s0")
     finally:
         chunk.write_bytes(saved)
-    assert result.returncode != 0 and "02_d1/flow" in result.stderr and "missing" in result.stderr
+    assert result.returncode != 0 and "09_d1/flow" in result.stderr and "missing" in result.stderr
 
 
 def test_killed_runs_resume_to_the_same_results(project, tmp_path):
