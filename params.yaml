@@ -18,7 +18,7 @@ datasets:
     train: ["00", "01", "02", "03", "04", "05", "06"]
     validation: ["07"]    # every choice of the default profile is made on it; 08-10 only score the final runs
     test: ["08", "09", "10"]
-    size: [300, 94]       # network input width, height
+    size: {quick: [150, 47], paper: [300, 94]}   # network input width, height (quick: half the paper's, the CPU budget)
     color: true
     camera: image_2
     layout: kitti
