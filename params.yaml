@@ -6,6 +6,9 @@
 #   study           : quick's world and settings, 3 seeds, trainings long enough for the validation loss
 #                     to flatten, within 100 minutes on 2 cores (`make study`: it sets train.seeds too).
 #   paper           : the paper's settings (full sequences, full epochs) for a GPU machine.
+# No key is named `size` or `nfiles`: DVC 3's run cache leaves keys of those names out of its key
+# (dvc/stage/cache.py hashes stages without them), so a change of such a param would restore another
+# configuration's outputs (tests/test_config.py).
 # Switch with e.g. `dvc exp run -S dataset=kitti -S train_dataset=kitti -S profile=paper`.
 dataset: synthetic        # the dataset flow, prediction and evaluation run on (a key of `datasets`)
 train_dataset: synthetic  # the dataset the networks train on (kitti-mini: synthetic, a sim-to-real transfer)
@@ -18,7 +21,7 @@ datasets:
     train: ["00", "01", "02", "03", "04", "05", "06"]
     validation: ["07"]    # every choice of the default profile is made on it; 08-10 only score the final runs
     test: ["08", "09", "10"]
-    size: {quick: [150, 47], paper: [300, 94]}   # network input width, height (quick: half the paper's, the CPU budget)
+    resolution: {quick: [150, 47], paper: [300, 94]}   # network input width, height (quick: half the paper's, the CPU budget)
     color: true
     camera: image_2
     layout: kitti
@@ -28,7 +31,7 @@ datasets:
     train: ["00", "01", "02", "03", "04", "05", "06", "07"]
     validation: []        # the paper trains on all of 00-07
     test: ["08", "09", "10"]
-    size: [300, 94]
+    resolution: [300, 94]
     color: true
     camera: image_2
     layout: kitti
@@ -39,7 +42,7 @@ datasets:
     train: []
     validation: []
     test: ["00"]
-    size: [300, 94]
+    resolution: [300, 94]
     color: true           # grey camera: replicated to 3 channels so synthetic-trained models apply
     camera: image_0
     layout: kitti
@@ -50,7 +53,7 @@ datasets:
     train: ["01", "04", "06", "07", "08", "10", "11"]
     validation: []
     test: ["02", "03", "09"]
-    size: [224, 170]
+    resolution: [224, 170]
     color: true
     camera: left
     layout: malaga
@@ -88,7 +91,7 @@ flow:
   flownet:
     checkpoint: data/models/flownet/flownet.pt
     batch_size: 16
-    size: {quick: [64, 192], paper: [128, 384]}   # network input (H, W); flow comes back at 300x94
+    input_hw: {quick: [64, 192], paper: [128, 384]}   # network input (H, W); flow comes back at the dataset resolution
 
 flownet:                  # the FlowNet weights of flow.flownet.checkpoint
   weights: {quick: pretrain, paper: import}   # pretrain: on the synthetic world (below) | import: the public FlowNetS (`lsvo flownet import`)
@@ -98,7 +101,7 @@ flownet:                  # the FlowNet weights of flow.flownet.checkpoint
   batch_size: 8
   lr: {quick: 0.001, paper: 0.0001}
   lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (decays to 0 over the steps)
-  size: {quick: [64, 192], paper: [128, 384]}   # training size (H, W), multiples of 64: the inference size
+  input_hw: {quick: [64, 192], paper: [128, 384]}   # training size (H, W), multiples of 64: the inference size
   driving_fraction: {quick: 1.0, paper: 0.75}  # share of pairs from the driving world (the rest FlyingChairs-like)
   driving_pairs: {quick: 600, paper: 5000}    # pool of driving-world pairs with exact flow
   chairs_pairs: {quick: 300, paper: null}     # fixed pool of chairs pairs (null: a new pair per sample)

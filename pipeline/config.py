@@ -66,7 +66,7 @@ class Dataset:
     train: list[str]
     validation: list[str]             # held out of training, scored every epoch; never a test sequence
     test: list[str]
-    size: tuple[int, int]             # network input width, height
+    resolution: tuple[int, int]       # network input width, height (frames are resized to it)
     color: bool
     camera: str
     layout: Literal["kitti", "malaga"]
@@ -76,11 +76,11 @@ class Dataset:
 
     @property
     def width(self) -> int:
-        return self.size[0]
+        return self.resolution[0]
 
     @property
     def height(self) -> int:
-        return self.size[1]
+        return self.resolution[1]
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ class DisSettings:
 class FlowNetSettings:
     checkpoint: str
     batch_size: int
-    size: tuple[int, int]             # network input (H, W)
+    input_hw: tuple[int, int]         # network input (H, W)
 
 
 @dataclass(frozen=True)
@@ -152,7 +152,7 @@ class FlowNetPretrain:
     batch_size: int
     lr: float
     lr_schedule: Schedule
-    size: tuple[int, int]
+    input_hw: tuple[int, int]         # training input (H, W), multiples of 64
     driving_fraction: float
     driving_pairs: int
     seed: int

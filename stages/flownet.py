@@ -24,7 +24,7 @@ def run(params: Params) -> None:
         log.info("FlowNet weights: %s", check_imported(Path(params.flow.flownet.checkpoint)))
         return
     world = params.spec("synthetic")
-    height, width = settings.size
+    height, width = settings.input_hw
     pool = driving_pairs(experiments.raw_dir(world.name), world.train, width, height, settings.driving_pairs,
                          seed=settings.seed)
     info = pretrain(

@@ -92,7 +92,7 @@ def with_value(tmp_path: Path, dotted: str, value) -> Path:
     ("flow.bf.preset", "paper", "flow.bf.preset: expected one of pipeline, opencv, got 'paper'"),
     ("train.seeds", 0, "train.seeds: expected a list, got 0"),
     ("train.flows", ["bf", "raft"], "train.flows[1]: expected one of bf, dis, farneback, flownet, got 'raft'"),
-    ("flow.flownet.size", [64], "flow.flownet.size: expected a list of 2 values, got [64]"),
+    ("flow.flownet.input_hw", [64], "flow.flownet.input_hw: expected a list of 2 values, got [64]"),
     ("train.lsvo.bta", 20, "train.lsvo.bta: unknown key (did you mean 'beta'?)"),
     ("train.lsvo.beta", ..., "train.lsvo.beta: missing"),
     ("dataset", "kiti", "dataset: unknown dataset 'kiti' (did you mean 'kitti'?)"),
@@ -139,3 +139,24 @@ def test_atomic_path_keeps_nothing_on_error(tmp_path):
         (tmp / "a").parent.mkdir(parents=True)
         (tmp / "a").write_text("1")
     assert (folder / "a").read_text() == "1"
+
+
+def test_no_param_is_named_like_a_key_dvc_leaves_out_of_its_run_cache():
+    """DVC 3 hashes a stage for its run cache without any key named `size` or `nfiles` (output metadata,
+    dropped at every depth, params included): a param of that name could change and DVC would restore the
+    outputs of the old value (seen: `datasets.synthetic.size` 300x94 -> 150x47 checked out 300x94 frames)."""
+    from dvc_data.hashfile.meta import Meta
+
+    dropped = {Meta.PARAM_SIZE, Meta.PARAM_NFILES}
+
+    def keys(node, where=""):
+        if isinstance(node, dict):
+            for key, value in node.items():
+                yield f"{where}.{key}".lstrip("."), key
+                yield from keys(value, f"{where}.{key}")
+        elif isinstance(node, list):
+            for value in node:
+                yield from keys(value, where)
+
+    named = [dotted for dotted, key in keys(yaml.safe_load((ROOT / "params.yaml").read_text())) if key in dropped]
+    assert named == []

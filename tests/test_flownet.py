@@ -155,7 +155,7 @@ def test_flow_comes_back_in_input_pixels(tmp_path):
     np.testing.assert_allclose(flow[:, 0], 10 * 300 / 384, rtol=1e-5)
     np.testing.assert_allclose(flow[:, 1], -5 * 94 / 128, rtol=1e-5)
     colour = np.repeat(grey[..., None], 3, axis=-1)[:1]
-    small = flownet_flow(colour, colour, tmp_path / "const.pt", size=(64, 192))
+    small = flownet_flow(colour, colour, tmp_path / "const.pt", input_hw=(64, 192))
     np.testing.assert_allclose(small[:, 0], 10 * 300 / 192, rtol=1e-5)
     np.testing.assert_allclose(small[:, 1], -5 * 94 / 64, rtol=1e-5)
 

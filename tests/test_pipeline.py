@@ -36,10 +36,10 @@ TINY = {
     "synth.sequence_frames": {"09": 150},  # 165 m: every evaluation has 100 m segments
     "synth.width": 310,
     "synth.height": 94,
-    "datasets.synthetic.size": [150, 47],  # half the network input: checkpoints of 110 MB, not 430
+    "datasets.synthetic.resolution": [150, 47],
     "flownet.steps": 3,
     "flownet.driving_pairs": 24,
-    "flownet.size": [64, 128],
+    "flownet.input_hw": [64, 128],
     # two, so that a run killed after its first epoch has one to resume; the same in both profiles, so that
     # switching profile leaves ST-VO's trainings cached and reruns LS-VO's (test_profile_...)
     "train.stvo.epochs": {"quick": 2, "paper": 2},

@@ -103,13 +103,14 @@ def flownet_flow(
     checkpoint: str | Path | None,
     device: str | torch.device | None = None,
     batch_size: int = 8,
-    size: tuple[int, int] | None = None,
+    input_hw: tuple[int, int] | None = None,
     allow_random: bool = False,
 ) -> np.ndarray:
     """FlowNet flow first -> second: float32 (B, 2, H, W) in pixels at the input resolution.
 
     checkpoint: a project checkpoint (``MODEL.pt``); None means random FlowNetS weights and is
-    accepted only with ``allow_random=True`` (tests). The loaded model is cached per file.
+    accepted only with ``allow_random=True`` (tests). input_hw: the network input (H, W) (`infer_flow`'s
+    size). The loaded model is cached per file.
     """
     if checkpoint is None:
         if not allow_random:
@@ -120,4 +121,4 @@ def flownet_flow(
         if not path.is_file():
             raise InputError(f"{path}: FlowNet checkpoint not found")
         model, info = _load_cached(str(path.resolve()), path.stat().st_mtime_ns)
-    return infer_flow(model, info, first, second, device=device, batch_size=batch_size, size=size)
+    return infer_flow(model, info, first, second, device=device, batch_size=batch_size, size=input_hw)
