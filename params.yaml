@@ -125,7 +125,7 @@ train:
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
-    epochs: {quick: 3, study: 8, paper: 100}   # quick: the CPU budget (17 s an epoch of d1, 27 s of d1+d3, on 2 cores)
+    epochs: {quick: 3, study: 8, paper: 100}   # quick: the CPU budget (at 150x47 on a 2-core AVX2 CPU: 29 s an epoch of d1, ST-VO 5 s)
     batch_size: 32
     lr: 0.001
     lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (per batch, to 0 at the last epoch)

@@ -76,14 +76,25 @@ def test_smooth_affine_motion():
 
 
 def test_batch_equals_single_pairs():
+    """A batch computes each pair's flow alone. The CPU kernels (one pair a thread) give the singles'
+    flow to the bit. The torch path gives each pair the same bits whatever its partners and position
+    in a batch of a given size; across batch sizes its kernels may round differently (seen on an AVX2
+    EPYC, not on an AVX-512 CPU), and the pipeline preset's low alpha amplifies those roundings in a
+    few pixels, so there the bound is on the mean and the 99th percentile (as numba against torch)."""
     pairs = [warped_pair(lambda x, y, s=s: (np.full_like(x, s), np.full_like(x, 0.5 - s))) for s in (0.4, 1.1, -0.7)]
     first = torch.cat([p[0] for p in pairs])
     second = torch.cat([p[1] for p in pairs])
-    for backend in ("numba", "torch"):
-        batched = brox_flow(first, second, PIPELINE_PRESET, backend=backend)
-        singles = torch.cat([brox_flow(first[i:i + 1], second[i:i + 1], PIPELINE_PRESET, backend=backend)
-                             for i in range(3)])
-        assert torch.allclose(batched, singles, atol=1e-4), backend
+
+    def flow(rows, backend):
+        return brox_flow(first[rows], second[rows], PIPELINE_PRESET, backend=backend)
+
+    singles = torch.cat([flow([i], "numba") for i in range(3)])
+    assert torch.equal(flow([0, 1, 2], "numba"), singles)
+    batched = flow([0, 1, 2], "torch")
+    assert torch.equal(flow([2, 0, 1], "torch"), batched[[2, 0, 1]])
+    assert torch.equal(flow([0, 0, 0], "torch")[1], batched[0])
+    difference = (batched - torch.cat([flow([i], "torch") for i in range(3)])).abs()
+    assert difference.mean() < 0.01 and difference.flatten().quantile(0.99) < 0.2
 
 
 def _level_numba(i0, i1, u, v, kernel, p: BroxParams):

@@ -236,11 +236,11 @@ def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
     """A corrupted frame, a truncated pose file, a store chunk deleted by hand: the stage that reads
     it exits non-zero with one line naming the file, and leaves its previous output untouched."""
     raw = project / "data/raw/synthetic"
-    frames = project / "data/frames/synthetic/02.h5"
+    frames = project / "data/frames/synthetic/09.h5"
     before = frames.read_bytes()
     cases = [
-        (raw / "sequences/02/image_2/000010.png", lambda b: b[: len(b) // 2], "prepare", "000010.png"),
-        (raw / "poses/02.txt", lambda b: b"\n".join(b.split(b"\n")[:20]), "prepare", "poses/02.txt"),
+        (raw / "sequences/09/image_2/000010.png", lambda b: b[: len(b) // 2], "prepare", "000010.png"),
+        (raw / "poses/09.txt", lambda b: b"\n".join(b.split(b"\n")[:20]), "prepare", "poses/09.txt"),
     ]
     for path, damage, command, named in cases:
         good = path.read_bytes()
