@@ -42,7 +42,7 @@ datasets:
     train: []
     validation: []
     test: ["00"]
-    resolution: [300, 94]
+    resolution: {quick: [150, 47], paper: [300, 94]}   # as the synthetic world: the networks that test on it trained there
     color: true           # grey camera: replicated to 3 channels so synthetic-trained models apply
     camera: image_0
     layout: kitti

@@ -319,6 +319,10 @@ def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
         shared = sorted((set(spec.train) | set(spec.test)) & set(spec.validation) | set(spec.train) & set(spec.test))
         if shared:
             raise InputError(f"{path}: datasets.{name}: sequences {', '.join(shared)} in two of train/validation/test")
+    test, trained = params.test_data, params.train_data
+    if test.resolution != trained.resolution:
+        raise InputError(f"{path}: datasets.{test.name}.resolution: {list(test.resolution)} differs from the "
+                         f"networks' training resolution {list(trained.resolution)} (datasets.{trained.name})")
     return params
 
 

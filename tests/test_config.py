@@ -160,3 +160,12 @@ def test_no_param_is_named_like_a_key_dvc_leaves_out_of_its_run_cache():
 
     named = [dotted for dotted, key in keys(yaml.safe_load((ROOT / "params.yaml").read_text())) if key in dropped]
     assert named == []
+
+
+def test_test_data_must_have_the_training_resolution(tmp_path):
+    path = with_value(tmp_path, "datasets.kitti-mini.resolution", [300, 94])
+    text = path.read_text().replace("dataset: synthetic\n", "dataset: kitti-mini\n", 1)
+    path.write_text(text)
+    with pytest.raises(InputError, match=r"datasets.kitti-mini.resolution: \[300, 94\] differs from the networks' "
+                                         r"training resolution \[150, 47\] \(datasets.synthetic\)"):
+        Params.load(path)
