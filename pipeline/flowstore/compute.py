@@ -10,6 +10,7 @@ once every chunk of it is in the store, then consolidates again.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import json
 import logging
 import os
@@ -326,11 +327,20 @@ def limit_threads(n: int) -> None:
     with _THREADS_LOCK:
         if cv2.getNumThreads() != n:
             cv2.setNumThreads(n)
-        if "torch" in sys.modules and sys.modules["torch"].get_num_threads() != n:
-            sys.modules["torch"].set_num_threads(n)
-    if "numba" in sys.modules:
-        numba = sys.modules["numba"]
+        torch = _imported("torch")
+        if torch is not None and torch.get_num_threads() != n:
+            torch.set_num_threads(n)
+    numba = _imported("numba")
+    if numba is not None:
         numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+
+
+def _imported(name: str):
+    """Module `name` if this process has imported it (or another thread is importing it: then wait for
+    that import to finish, not read a half-initialised module), else None without importing it."""
+    if name not in sys.modules:
+        return None
+    return importlib.import_module(name)
 
 
 @contextlib.contextmanager
@@ -339,13 +349,14 @@ def _restored_threads() -> Iterator[None]:
     import cv2
 
     saved_cv2 = cv2.getNumThreads()
-    saved_torch = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
+    torch = _imported("torch")
+    saved_torch = torch.get_num_threads() if torch is not None else None
     try:
         yield
     finally:
         cv2.setNumThreads(saved_cv2)
         if saved_torch is not None:
-            sys.modules["torch"].set_num_threads(saved_torch)
+            torch.set_num_threads(saved_torch)
 
 
 def _run(jobs: list[ChunkJob], flow_fn: FlowFn | None, scheduler: str | None, workers: int | None,
