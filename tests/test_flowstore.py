@@ -317,23 +317,15 @@ def test_a_variant_without_groups_gives_an_empty_store(tmp_path, frames):
     assert list_groups(store) == []
 
 
-def test_thread_limits_wait_for_a_module_another_thread_is_importing(tmp_path, monkeypatch):
-    """A Dask worker thread set torch's threads while another thread was still importing torch (a
-    half-initialised module: 'has no attribute get_num_threads', the flow stage died, seen in CI):
-    `_imported` waits for that import instead of reading the module half-made."""
-    import threading
-
-    from pipeline.flowstore.compute import _imported
-
-    (tmp_path / "slow_module.py").write_text(
-        "import time\nSTARTED = True\ntime.sleep(0.5)\ndef get_num_threads():\n    return 7\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    importer = threading.Thread(target=__import__, args=("slow_module",))
-    importer.start()
-    while "slow_module" not in sys.modules:
-        time.sleep(0.001)
-    module = _imported("slow_module")  # mid-import in the other thread: waits for it
-    importer.join()
-    assert module.get_num_threads() == 7
-    assert _imported("surely_not_imported_module") is None
-    del sys.modules["slow_module"]
+def test_thread_limits_hold_whichever_thread_imports_torch_first():
+    """A Dask worker's limit holds for torch and numba even when nothing had imported them yet (before,
+    such a worker kept their defaults, and one racing another thread's torch import read a
+    half-initialised module: the flow stage died in CI). Run in a fresh interpreter, racing an import."""
+    code = ("import threading\n"
+            "from pipeline.flowstore.compute import limit_threads\n"
+            "racer = threading.Thread(target=__import__, args=('torch',)); racer.start()\n"
+            "limit_threads(1); racer.join()\n"
+            "import numba, torch\n"
+            "print(torch.get_num_threads(), numba.get_num_threads())\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert result.stdout.split() == ["1", "1"]

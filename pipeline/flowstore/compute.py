@@ -10,7 +10,6 @@ once every chunk of it is in the store, then consolidates again.
 from __future__ import annotations
 
 import contextlib
-import importlib
 import json
 import logging
 import os
@@ -321,26 +320,24 @@ def limit_threads(n: int) -> None:
     """Give OpenCV, torch and numba `n` threads each, so that Dask's workers do not oversubscribe cores.
 
     OpenCV's and torch's settings are per process (set once, under a lock); numba's is per thread.
+    torch and numba are imported here, not looked up in sys.modules: a worker whose task ran before
+    another thread had imported them kept their default thread counts (results that depend on which
+    thread got there first), and one that looked while another thread was importing torch read a
+    half-initialised module ('has no attribute get_num_threads', seen in CI). An import under way in
+    another thread is waited for.
     """
     import cv2
+    import numba
+    import torch
 
+    # numba first: launching its thread pool resets the calling thread's OpenMP thread count, which is
+    # torch's (torch 2.13 read 2 after set_num_threads(1) then numba.set_num_threads(1)).
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
     with _THREADS_LOCK:
         if cv2.getNumThreads() != n:
             cv2.setNumThreads(n)
-        torch = _imported("torch")
-        if torch is not None and torch.get_num_threads() != n:
+        if torch.get_num_threads() != n:
             torch.set_num_threads(n)
-    numba = _imported("numba")
-    if numba is not None:
-        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
-
-
-def _imported(name: str):
-    """Module `name` if this process has imported it (or another thread is importing it: then wait for
-    that import to finish, not read a half-initialised module), else None without importing it."""
-    if name not in sys.modules:
-        return None
-    return importlib.import_module(name)
 
 
 @contextlib.contextmanager
@@ -349,14 +346,14 @@ def _restored_threads() -> Iterator[None]:
     import cv2
 
     saved_cv2 = cv2.getNumThreads()
-    torch = _imported("torch")
-    saved_torch = torch.get_num_threads() if torch is not None else None
+    import torch
+
+    saved_torch = torch.get_num_threads()
     try:
         yield
     finally:
         cv2.setNumThreads(saved_cv2)
-        if saved_torch is not None:
-            torch.set_num_threads(saved_torch)
+        torch.set_num_threads(saved_torch)
 
 
 def _run(jobs: list[ChunkJob], flow_fn: FlowFn | None, scheduler: str | None, workers: int | None,
