@@ -22,8 +22,8 @@ from pipeline.errors import InputError
 
 PROFILES = ("quick", "study", "paper")
 Profile = Literal["quick", "study", "paper"]
-FALLBACK = {"study": "quick"}
-STUDY_SEEDS = 3  # the study profile's spread rests on at least this many training seeds  # a {quick: ..., paper: ...} value without a study entry gives study the quick one
+FALLBACK = {"study": "quick"}  # a {quick: ..., paper: ...} value without a study entry gives study the quick one
+STUDY_SEEDS = 3  # the study profile's spread rests on at least this many training seeds
 FlowMethod = Literal["bf", "dis", "farneback"]
 TrainedFlow = Literal["bf", "dis", "farneback", "flownet"]
 Arch = Literal["stvo", "lsvo"]
@@ -87,14 +87,14 @@ class Dataset:
 class Synth:
     frames: int                       # per sequence, unless sequence_frames names it
     sequence_frames: dict[str, int]   # per-sequence exceptions: test sequences long enough for 100..800 m
-
-    def frames_of(self, sequence: str) -> int:
-        """Frames rendered for `sequence`."""
-        return self.sequence_frames.get(sequence, self.frames)
     width: int
     height: int
     seed: int
     workers: int
+
+    def frames_of(self, sequence: str) -> int:
+        """Frames rendered for `sequence`."""
+        return self.sequence_frames.get(sequence, self.frames)
 
 
 @dataclass(frozen=True)

@@ -344,10 +344,9 @@ def limit_threads(n: int) -> None:
 def _restored_threads() -> Iterator[None]:
     """Put the calling process's OpenCV and torch thread counts back after a threaded run."""
     import cv2
-
-    saved_cv2 = cv2.getNumThreads()
     import torch
 
+    saved_cv2 = cv2.getNumThreads()
     saved_torch = torch.get_num_threads()
     try:
         yield

@@ -57,19 +57,19 @@ def infer_flow(
     second: np.ndarray,
     device: str | torch.device | None = None,
     batch_size: int = 8,
-    size: tuple[int, int] | None = None,
+    input_hw: tuple[int, int] | None = None,
 ) -> np.ndarray:
     """Flow first -> second with a loaded model.
 
     first, second: uint8 (B, H, W) or (B, H, W, 3) RGB. info: the checkpoint info
-    (``normalisation``, ``div_flow``). size: network input (H', W'), multiples of 64; default
+    (``normalisation``, ``div_flow``). input_hw: network input (H', W'), multiples of 64; default
     `network_size`. Returns float32 (B, 2, H, W): u then v in pixels of the input frames.
     """
     first, second = _as_rgb(first, "first"), _as_rgb(second, "second")
     if first.shape != second.shape:
         raise InputError(f"first and second frames differ in shape: {first.shape} vs {second.shape}")
     count, height, width, _ = first.shape
-    net_h, net_w = size or network_size(height, width)
+    net_h, net_w = input_hw or network_size(height, width)
     if net_h % SIZE_MULTIPLE or net_w % SIZE_MULTIPLE:
         raise InputError(f"FlowNet input size must be multiples of {SIZE_MULTIPLE}, got {net_h}x{net_w}")
     device = torch.device(device) if device is not None else default_device()
@@ -109,8 +109,8 @@ def flownet_flow(
     """FlowNet flow first -> second: float32 (B, 2, H, W) in pixels at the input resolution.
 
     checkpoint: a project checkpoint (``MODEL.pt``); None means random FlowNetS weights and is
-    accepted only with ``allow_random=True`` (tests). input_hw: the network input (H, W) (`infer_flow`'s
-    size). The loaded model is cached per file.
+    accepted only with ``allow_random=True`` (tests). input_hw: the network input (H, W), as in
+    `infer_flow`. The loaded model is cached per file.
     """
     if checkpoint is None:
         if not allow_random:
@@ -121,4 +121,4 @@ def flownet_flow(
         if not path.is_file():
             raise InputError(f"{path}: FlowNet checkpoint not found")
         model, info = _load_cached(str(path.resolve()), path.stat().st_mtime_ns)
-    return infer_flow(model, info, first, second, device=device, batch_size=batch_size, size=input_hw)
+    return infer_flow(model, info, first, second, device=device, batch_size=batch_size, input_hw=input_hw)
