@@ -64,8 +64,8 @@ synth:
     "08": {quick: 800, paper: 1600}
     "09": {quick: 1300, paper: 1600}
     "10": {quick: 800, paper: 1600}
-  width: 620
-  height: 188
+  width: {quick: 372, paper: 620}    # native render size: quick 30% of KITTI's 1241x376 (2.5x the 150 px network input,
+  height: {quick: 113, paper: 188}   # blur radius 3 = 10 x 372 / 1241 exactly); paper half of KITTI's
   seed: 0
   workers: 2
 
@@ -75,7 +75,7 @@ variants:
 
 blur:
   radius: 10              # the paper's: kernel (2r+1)^2, sigma 0.3 (r - 1) + 0.8 (OpenCV's rule), at KITTI's width
-  reference_width: 1241   # the native width the radius is defined at; each dataset's scales with its width (synthetic 620 px: 5)
+  reference_width: 1241   # the native width the radius is defined at; each dataset's scales with its width (synthetic quick 372 px: 3, paper 620 px: 5)
   at: native              # native (before resizing, the paper) | resized
 
 flow:
@@ -116,7 +116,7 @@ train:
     flownet: raw
     dis: raw
     farneback: raw
-  flow_scale: {quick: 0.1, paper: 0.00392156862745098}   # raw input = flow * scale (the published code: 1/255)
+  flow_scale: 0.00392156862745098   # raw input = flow * scale: the published code's 1/255 (validation 07 preferred it to 0.1)
   color_max_norm: 32.0    # colour encoding: flow magnitude (px) at full saturation
   rotation: euler         # euler | quaternion
   buffer_chunks: 4        # stored chunks shuffled together (the loader's window)
