@@ -60,7 +60,8 @@ datasets:
 
 synth:
   frames: {quick: 200, paper: 400}        # per sequence, unless sequence_frames names it
-  sequence_frames:                        # the test sequences: 08 248 m, 09 979 m, 10 421 m (every length 100..800 m)
+  sequence_frames:                        # validation 07 503 m; test 08 248 m, 09 979 m, 10 421 m (every length 100..800 m)
+    "07": 400
     "08": {quick: 800, paper: 1600}
     "09": {quick: 1300, paper: 1600}
     "10": {quick: 800, paper: 1600}

@@ -1,11 +1,14 @@
-"""Re-check the default profile's training choices on the validation sequence only (never 08-10).
+"""Re-check the default profile's choices on the validation sequence only (never 08-10).
 
 Each choice is one value of the default (quick) profile against its alternative (the paper's, where
-the paper fixes it). Every variant trains on the training sequences' flow (the pipeline's stores,
+the paper fixes it). A training choice trains on the training sequences' flow (the pipeline's stores,
 `make run` first) with the seeds given, and is scored on the validation sequence: its KITTI t / r
-(d1, 100 m segments) and its last-epoch validation pose loss. Nothing here reads a test sequence.
+(d1, 100 m segments) and its last-epoch validation pose loss. A FlowNet recipe choice pretrains
+FlowNet on the training sequences (as the `flownet_pretrain` stage) and is scored by its end-point
+error against the validation sequence's exact flow, on its d1 and d3 pairs at the dataset's
+resolution (what the flow stage stores). Nothing here reads a test sequence.
 
-    .venv/bin/python -m benchmarks.validate_choices [--seeds 0 1] [--arch stvo] [--flow bf]
+    .venv/bin/python -m benchmarks.validate_choices [--seeds 0 1] [--arch stvo] [--flow bf] [--only CHOICE ...]
 
 Prints a table and writes benchmarks/results/validate_choices.json.
 """
@@ -43,6 +46,13 @@ CHOICES = {
     "encoding": {"raw (ours)": {"encoding": "raw"}, "color (paper)": {"encoding": "color"}},
     "epochs": {"3 (ours)": {"epochs": 3}, "6": {"epochs": 6}},
 }
+# FlowNet recipe choice -> {label: FlowNetPretrain overrides}; the first entry is the default profile's value.
+FLOWNET_CHOICES = {
+    "flownet data": {"driving world only (ours)": {"driving_fraction": 1.0},
+                     "3/4 driving, 1/4 chairs": {"driving_fraction": 0.75}},
+    "flownet lr schedule": {"cosine (ours)": {"lr_schedule": "cosine"}, "constant": {"lr_schedule": "constant"}},
+    "flownet steps": {"1200 (ours)": {"steps": 1200}, "600": {"steps": 600}},
+}
 
 
 def validation_error(checkpoint: Path, store: str, sequence: str, frame_store: Path) -> dict:
@@ -54,12 +64,58 @@ def validation_error(checkpoint: Path, store: str, sequence: str, frame_store: P
     return {k: result[k] for k in ("t_err_pct", "r_err_deg_per_m", "segments")}
 
 
+def flownet_validation_epe(checkpoint: Path, params: Params, sequence: str) -> dict:
+    """Mean end-point error (px, valid pixels) of a FlowNet checkpoint on `sequence`'s step-1 and step-3
+    pairs against their exact flow, at the dataset's resolution, as the flow stage computes it."""
+    from pipeline.datasets.synthetic import sequence_gt_flow
+    from pipeline.flow import compute_flow
+
+    spec = params.train_data
+    out = {}
+    with FrameStore(ROOT / experiments.frame_store(spec.name, sequence)) as frames:
+        count = len(frames)
+        all_frames = frames.frames[:]
+    for step in (1, 3):
+        pairs = [(i, i + step) for i in range(0, count - step, step)]
+        flow = compute_flow(all_frames[[i for i, _ in pairs]], all_frames[[j for _, j in pairs]], "flownet",
+                            checkpoint=checkpoint, input_hw=tuple(params.flow.flownet.input_hw), batch_size=16)
+        errors = []
+        for k, (i, j) in enumerate(pairs):
+            truth, valid = sequence_gt_flow(ROOT / experiments.raw_dir(spec.name), sequence, i, j, spec.width, spec.height)
+            errors.append(np.linalg.norm(flow[k] - truth, axis=0)[valid])
+        out[f"epe_step{step}"] = float(np.concatenate(errors).mean())
+        out[f"pairs_step{step}"] = len(pairs)
+    return out
+
+
+def flownet_rows(params: Params, choices: list[str], scratch: Path) -> list[dict]:
+    """One row per FlowNet recipe value: pretrained by the stage's recipe with the override, scored on validation."""
+    from stages.flownet import pretrain_on_world
+
+    spec = params.train_data
+    (validation,) = spec.validation
+    rows = []
+    for choice in choices:
+        for label, overrides in FLOWNET_CHOICES[choice].items():
+            settings = dataclasses.replace(params.flownet, weights="pretrain", **overrides)
+            out = scratch / f"{choice}-{label}.pt".replace(" ", "_").replace("/", "_")
+            began = time.perf_counter()
+            pretrain_on_world(settings, params.spec("synthetic"), out, progress=False)
+            row = {"choice": choice, "value": label, **flownet_validation_epe(out, params, validation),
+                   "seconds": round(time.perf_counter() - began, 1)}
+            rows.append(row)
+            print(f"{choice:20} {label:26} EPE on {validation}: d1 {row['epe_step1']:.3f} px "
+                  f"({row['pairs_step1']} pairs), d3 {row['epe_step3']:.3f} px ({row['pairs_step3']} pairs)", flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--arch", default="stvo")
     parser.add_argument("--flow", default="bf")
-    parser.add_argument("--only", nargs="*", default=list(CHOICES))
+    parser.add_argument("--only", nargs="*", default=[*CHOICES, *FLOWNET_CHOICES],
+                        choices=[*CHOICES, *FLOWNET_CHOICES])
     args = parser.parse_args()
     params = Params.load(ROOT / "params.yaml")
     spec = params.train_data
@@ -68,7 +124,8 @@ def main() -> None:
     sources = [(store, f"{s}_d1") for s in spec.train + spec.validation]
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
-        for choice in args.only:
+        flownet = flownet_rows(params, [c for c in args.only if c in FLOWNET_CHOICES], Path(scratch))
+        for choice in (c for c in args.only if c in CHOICES):
             for label, overrides in CHOICES[choice].items():
                 per_seed = []
                 for seed in args.seeds:
@@ -93,7 +150,7 @@ def main() -> None:
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(RESULTS) as tmp:
         tmp.write_text(json.dumps({"arch": args.arch, "flow": args.flow, "validation": validation,
-                                   "train": spec.train, "rows": rows}, indent=1) + "\n")
+                                   "train": spec.train, "rows": rows, "flownet_rows": flownet}, indent=1) + "\n")
     print(f"wrote {RESULTS}")
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline import experiments
-from pipeline.config import Params
+from pipeline.config import Dataset, FlowNetPretrain, Params
 from pipeline.datasets.synthetic.pairs import cycle_random, driving_pairs
 from pipeline.errors import InputError
 from pipeline.flow.flownet.checkpoints import load_checkpoint
@@ -23,17 +23,21 @@ def run(params: Params) -> None:
     if settings.weights == "import":
         log.info("FlowNet weights: %s", check_imported(Path(params.flow.flownet.checkpoint)))
         return
-    world = params.spec("synthetic")
+    info = pretrain_on_world(settings, params.spec("synthetic"), Path(params.flow.flownet.checkpoint))
+    log.info("FlowNet%s pretrained: %s", settings.variant, {k: v for k, v in info.items() if k != "training"})
+
+
+def pretrain_on_world(settings: FlowNetPretrain, world: Dataset, out: Path, progress: bool | None = None) -> dict:
+    """Pretrain FlowNet by `settings` on the synthetic world's training sequences (their exact flow) into `out`."""
     height, width = settings.input_hw
     pool = driving_pairs(experiments.raw_dir(world.name), world.train, width, height, settings.driving_pairs,
                          seed=settings.seed)
-    info = pretrain(
-        params.flow.flownet.checkpoint, variant=settings.variant, width=settings.width, steps=settings.steps,
+    return pretrain(
+        out, variant=settings.variant, width=settings.width, steps=settings.steps,
         batch_size=settings.batch_size, lr=settings.lr, lr_schedule=settings.lr_schedule, size=(height, width),
         seed=settings.seed, n_pairs=settings.chairs_pairs, extra_pairs=cycle_random(pool, settings.seed),
-        extra_fraction=settings.driving_fraction, progress=not quiet(),
+        extra_fraction=settings.driving_fraction, progress=not quiet() if progress is None else progress,
     )
-    log.info("FlowNet%s pretrained: %s", settings.variant, {k: v for k, v in info.items() if k != "training"})
 
 
 def check_imported(path: Path) -> dict:

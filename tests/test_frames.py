@@ -125,7 +125,7 @@ def test_pose_count_mismatch(tiny_kitti):
 def test_truncated_pose_file(tiny_kitti):
     path = tiny_kitti / "poses/00.txt"
     path.write_text(path.read_text()[:-40])
-    with pytest.raises(InputError, match=r"00.txt:6: expected 12 finite numbers"):
+    with pytest.raises(InputError, match=r"00.txt:6: expected 12 numbers in a pose line, got"):
         read_poses(path)
 
 

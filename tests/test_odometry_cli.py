@@ -53,7 +53,7 @@ def test_nan_pose(files):
     lines[7] = " ".join(["nan"] + lines[7].split()[1:])
     (tmp_path / "est.txt").write_text("\n".join(lines) + "\n")
     assert one_line_error(odometry("--gt", gt, "--est", tmp_path / "est.txt")) == (
-        f"error: {tmp_path / 'est.txt'}:8: expected 12 finite numbers, got 12")
+        f"error: {tmp_path / 'est.txt'}:8: pose line holds NaN or infinity")
 
 
 def test_non_rigid_rotation(files):

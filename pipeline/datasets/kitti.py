@@ -42,8 +42,10 @@ def read_poses(path: Path) -> np.ndarray:
             values = [float(v) for v in line.split()]
         except ValueError:
             raise InputError(f"{path}:{number}: not a number in pose line") from None
-        if len(values) != 12 or not np.all(np.isfinite(values)):
-            raise InputError(f"{path}:{number}: expected 12 finite numbers, got {len(values)}")
+        if len(values) != 12:
+            raise InputError(f"{path}:{number}: expected 12 numbers in a pose line, got {len(values)}")
+        if not np.all(np.isfinite(values)):
+            raise InputError(f"{path}:{number}: pose line holds NaN or infinity")
         rows.append(values)
     if not rows:
         raise InputError(f"{path}: empty pose file")
