@@ -41,7 +41,7 @@ RESULTS = ROOT / "benchmarks" / "results" / "validate_choices.json"
 CHOICES = {
     "beta": {"1000 (ours)": {"beta": 1000.0}, "20 (paper)": {"beta": 20.0}},
     "lr schedule": {"cosine (ours)": {"lr_schedule": "cosine"}, "constant (paper)": {"lr_schedule": "constant"}},
-    "flow scale": {"0.1 (ours)": {"flow_scale": 0.1}, "1/255 (paper)": {"flow_scale": 1 / 255}},
+    "flow scale": {"1/255 (ours, the paper's)": {"flow_scale": 1 / 255}, "0.1": {"flow_scale": 0.1}},
     "network": {"ours": {"network": "ours"}, "published": {"network": "published"}},
     "encoding": {"raw (ours)": {"encoding": "raw"}, "color (paper)": {"encoding": "color"}},
     "epochs": {"3 (ours)": {"epochs": 3}, "6": {"epochs": 6}},
