@@ -31,7 +31,12 @@ stages:
     params:
       - data/params.resolved.yaml:
           - dataset
-          - datasets.${dataset}
+          - datasets.${dataset}.source
+          - datasets.${dataset}.sequences
+          - datasets.${dataset}.color
+          - datasets.${dataset}.camera
+          - datasets.${dataset}.layout
+          - datasets.${dataset}.frames
           - synth
     outs:
       - data/raw/${dataset}:

@@ -73,11 +73,10 @@ def flownet_validation_epe(checkpoint: Path, params: Params, sequence: str) -> d
     spec = params.train_data
     out = {}
     with FrameStore(ROOT / experiments.frame_store(spec.name, sequence)) as frames:
-        count = len(frames)
-        all_frames = frames.frames[:]
+        images = frames.read(list(range(len(frames))))
     for step in (1, 3):
-        pairs = [(i, i + step) for i in range(0, count - step, step)]
-        flow = compute_flow(all_frames[[i for i, _ in pairs]], all_frames[[j for _, j in pairs]], "flownet",
+        pairs = [(i, i + step) for i in range(0, len(images) - step, step)]
+        flow = compute_flow(images[[i for i, _ in pairs]], images[[j for _, j in pairs]], "flownet",
                             checkpoint=checkpoint, input_hw=tuple(params.flow.flownet.input_hw), batch_size=16)
         errors = []
         for k, (i, j) in enumerate(pairs):
