@@ -93,15 +93,17 @@ def flownet_rows(params: Params, choices: list[str], scratch: Path) -> list[dict
 
     spec = params.train_data
     (validation,) = spec.validation
-    rows = []
+    rows, scored = [], {}  # scored: settings -> row (the default recipe is every choice's first value)
     for choice in choices:
         for label, overrides in FLOWNET_CHOICES[choice].items():
             settings = dataclasses.replace(params.flownet, weights="pretrain", **overrides)
-            out = scratch / f"{choice}-{label}.pt".replace(" ", "_").replace("/", "_")
-            began = time.perf_counter()
-            pretrain_on_world(settings, params.spec("synthetic"), out, progress=False)
-            row = {"choice": choice, "value": label, **flownet_validation_epe(out, params, validation),
-                   "seconds": round(time.perf_counter() - began, 1)}
+            if settings not in scored:
+                out = scratch / f"flownet-{len(scored)}.pt"
+                began = time.perf_counter()
+                pretrain_on_world(settings, params.spec("synthetic"), out, progress=False)
+                scored[settings] = {**flownet_validation_epe(out, params, validation),
+                                    "seconds": round(time.perf_counter() - began, 1)}
+            row = {"choice": choice, "value": label, **scored[settings]}
             rows.append(row)
             print(f"{choice:20} {label:26} EPE on {validation}: d1 {row['epe_step1']:.3f} px "
                   f"({row['pairs_step1']} pairs), d3 {row['epe_step3']:.3f} px ({row['pairs_step3']} pairs)", flush=True)
