@@ -44,7 +44,7 @@ CHOICES = {
     "flow scale": {"1/255 (ours, the paper's)": {"flow_scale": 1 / 255}, "0.1": {"flow_scale": 0.1}},
     "network": {"ours": {"network": "ours"}, "published": {"network": "published"}},
     "encoding": {"raw (ours)": {"encoding": "raw"}, "color (paper)": {"encoding": "color"}},
-    "epochs": {"3 (ours)": {"epochs": 3}, "6": {"epochs": 6}},
+    "epochs": {"2 (ours)": {"epochs": 2}, "4": {"epochs": 4}},
 }
 # FlowNet recipe choice -> {label: FlowNetPretrain overrides}; the first entry is the default profile's value.
 FLOWNET_CHOICES = {

@@ -60,7 +60,7 @@ def test_project_params_load_for_every_profile_and_dataset(tmp_path):
             assert set(spec.train) | set(spec.test) <= set(spec.sequences)
         assert isinstance(params.train.lsvo.epochs, int) and isinstance(params.train.lsvo.beta, float)
     params = Params.load(ROOT / "params.yaml")
-    assert (params.train.lsvo.epochs, Params.load(tmp_path / "paper.yaml").train.lsvo.epochs) == (3, 100)
+    assert (params.train.lsvo.epochs, Params.load(tmp_path / "paper.yaml").train.lsvo.epochs) == (2, 100)
     kitti = params.spec("kitti")
     assert kitti.train == [f"{i:02d}" for i in range(8)] and kitti.test == ["08", "09", "10"]
     malaga = params.spec("malaga")
