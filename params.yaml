@@ -126,7 +126,7 @@ train:
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
-    epochs: {quick: 2, study: 8, paper: 100}   # quick: the 20-minute CPU budget (150x47, 2-core AVX2 CPU: 34 s an epoch of d1, ST-VO 4 s)
+    epochs: {quick: 2, study: 6, paper: 100}   # quick: the 20-minute CPU budget (150x47, 2-core AVX2 CPU: 34 s an epoch of d1, ST-VO 4 s)
     batch_size: 32
     lr: 0.001
     lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (per batch, to 0 at the last epoch)
@@ -135,7 +135,7 @@ train:
     flow_loss: {quick: signed, paper: clipped}   # pixel-wise RMSLE: signed | clipped at 1e-7 (the published code)
     pose_loss: paper      # paper | published
   stvo:
-    epochs: {quick: 2, study: 8, paper: 100}   # as many as LS-VO's: both networks see the data equally often
+    epochs: {quick: 2, study: 6, paper: 100}   # as many as LS-VO's: both networks see the data equally often
     batch_size: 32
     lr: 0.001
     lr_schedule: {quick: cosine, paper: constant}
