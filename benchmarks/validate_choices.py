@@ -67,6 +67,7 @@ def validation_error(checkpoint: Path, store: str, sequence: str, frame_store: P
 def flownet_validation_epe(checkpoint: Path, params: Params, sequence: str) -> dict:
     """Mean end-point error (px, valid pixels) of a FlowNet checkpoint on `sequence`'s step-1 and step-3
     pairs against their exact flow, at the dataset's resolution, as the flow stage computes it."""
+    from benchmarks.bench_flow import endpoint_error
     from pipeline.datasets.synthetic import sequence_gt_flow
     from pipeline.flow import compute_flow
 
@@ -78,11 +79,9 @@ def flownet_validation_epe(checkpoint: Path, params: Params, sequence: str) -> d
         pairs = [(i, i + step) for i in range(0, len(images) - step, step)]
         flow = compute_flow(images[[i for i, _ in pairs]], images[[j for _, j in pairs]], "flownet",
                             checkpoint=checkpoint, input_hw=tuple(params.flow.flownet.input_hw), batch_size=16)
-        errors = []
-        for k, (i, j) in enumerate(pairs):
-            truth, valid = sequence_gt_flow(ROOT / experiments.raw_dir(spec.name), sequence, i, j, spec.width, spec.height)
-            errors.append(np.linalg.norm(flow[k] - truth, axis=0)[valid])
-        out[f"epe_step{step}"] = float(np.concatenate(errors).mean())
+        truths, valids = zip(*(sequence_gt_flow(ROOT / experiments.raw_dir(spec.name), sequence, i, j, spec.width,
+                                                spec.height) for i, j in pairs))
+        out[f"epe_step{step}"] = endpoint_error(flow, np.stack(truths), np.stack(valids))
         out[f"pairs_step{step}"] = len(pairs)
     return out
 
