@@ -9,7 +9,8 @@
 # No key is named `size` or `nfiles`: DVC 3's run cache leaves keys of those names out of its key
 # (dvc/stage/cache.py hashes stages without them), so a change of such a param would restore another
 # configuration's outputs (tests/test_config.py).
-# Switch with e.g. `dvc exp run -S dataset=kitti -S train_dataset=kitti -S profile=paper`.
+# Switch by editing dataset / train_dataset / profile here and running `dvc repro` once the synthetic
+# world exists (`lsvo data` or `make run`; README: Profiles and datasets, Known gaps).
 dataset: synthetic        # the dataset flow, prediction and evaluation run on (a key of `datasets`)
 train_dataset: synthetic  # the dataset the networks train on (kitti-mini: synthetic, a sim-to-real transfer)
 profile: quick            # quick | study | paper

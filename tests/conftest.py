@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +27,20 @@ def train_config(arch: str = "lsvo", **overrides):
     from stages.train import config
 
     return dataclasses.replace(config(Params.load(ROOT / "params.yaml"), Run("bf", arch, "d1", 0)), **overrides)
+
+
+@contextmanager
+def busy_cpus(count: int = 2, niceness: int = 0) -> Iterator[None]:
+    """`count` busy-looping processes at `niceness` for the duration of a with block: the load under which
+    results must not change (threads preempted at other moments, other interleavings)."""
+    hogs = [subprocess.Popen([sys.executable, "-c", f"import os; os.nice({niceness})\nwhile True: pass"])
+            for _ in range(count)]
+    try:
+        yield
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait()
 
 
 @pytest.fixture(scope="session")

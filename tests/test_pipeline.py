@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import yaml
 import zarr
+from conftest import busy_cpus
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -264,20 +265,22 @@ def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
 
 
 def test_killed_runs_resume_to_the_same_results(project, tmp_path):
-    """A fresh copy, killed (SIGKILL, the whole dvc process group) while BF flow chunks are being
-    written and again after the first epoch of a training, then `dvc repro` to the end: its outputs
-    equal those of the uninterrupted run (two runs from scratch are identical too)."""
+    """A fresh copy, run beside two busy-looping processes (other thread interleavings than the first
+    run's), killed (SIGKILL, the whole dvc process group) while BF flow chunks are being written and
+    again after the first epoch of a training, then `dvc repro` to the end: its outputs equal those of
+    the uninterrupted, unloaded run (two runs from scratch are identical too)."""
     other = make_project(tmp_path)
     shutil.copy2(project / "params.yaml", other / "params.yaml")  # the module's project has changed params
     lock = other / "dvc.lock"
     chunks = other / "data/flow/synthetic/bf/d1.zarr/00_d1/flow/c"
-    kill_repro_when(other, lambda: chunks.is_dir() and any(f.is_file() for f in chunks.rglob("*")))
-    assert "flow@bf-d1" not in (lock.read_text() if lock.is_file() else "")  # killed inside the stage
     epochs = other / "data/models/synthetic/bf-stvo-d1-s0/log.csv"
-    kill_repro_when(other, epochs.is_file)
-    assert len(epochs.read_text().splitlines()) == 2  # header and epoch 1 of 2: killed inside epoch 2
-    assert "train_d1@bf-stvo-0" not in lock.read_text()
-    repro(other)
+    with busy_cpus(2, niceness=10):  # niced: they preempt the run's threads but cost it about a tenth
+        kill_repro_when(other, lambda: chunks.is_dir() and any(f.is_file() for f in chunks.rglob("*")))
+        assert "flow@bf-d1" not in (lock.read_text() if lock.is_file() else "")  # killed inside the stage
+        kill_repro_when(other, epochs.is_file)
+        assert len(epochs.read_text().splitlines()) == 2  # header and epoch 1 of 2: killed inside epoch 2
+        assert "train_d1@bf-stvo-0" not in lock.read_text()
+        repro(other)
     ours, theirs = outputs(other), outputs(project)
     # FlowNet inference has been seen to round a few flow values differently between two runs from
     # scratch (1 of 2 full test runs, 2026-12-15; not reproduced in isolation): its stores must agree

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 import zarr
-from conftest import train_config
+from conftest import busy_cpus, train_config
 
 from pipeline.datasets.kitti import read_poses
 from pipeline.errors import InputError
@@ -455,20 +455,12 @@ def test_training_is_identical_beside_a_cpu_hungry_process(tmp_path):
     """Two trainings of the tiny LS-VO, the second beside two busy-looping processes and with a
     checkpoint after every epoch (timing decides nothing): byte-identical weights, optimizer state
     and losses."""
-    import subprocess
-    import sys
-
     store = write_store(tmp_path / "bf.zarr", {"00_d1": 14, "01_d1": 10})
     sources = [(store, "00_d1"), (store, "01_d1")]
     config = dataclasses.replace(CONFIG, epochs=2)
     quiet = train(sources, tmp_path / "quiet", config, num_threads=2, checkpoint_seconds=1e9)
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
-    try:
+    with busy_cpus(2):
         loaded = train(sources, tmp_path / "loaded", config, num_threads=2, checkpoint_seconds=0)
-    finally:
-        for hog in hogs:
-            hog.kill()
-            hog.wait()
     assert [{k: v for k, v in row.items() if k != "seconds"} for row in quiet] == \
         [{k: v for k, v in row.items() if k != "seconds"} for row in loaded]
     a, b = (load_checkpoint(tmp_path / name / "model.pt") for name in ("quiet", "loaded"))
