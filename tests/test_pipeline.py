@@ -274,7 +274,7 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     lock = other / "dvc.lock"
     chunks = other / "data/flow/synthetic/bf/d1.zarr/00_d1/flow/c"
     epochs = other / "data/models/synthetic/bf-stvo-d1-s0/log.csv"
-    with busy_cpus(2, niceness=10):  # niced: they preempt the run's threads but cost it about a tenth
+    with busy_cpus(2, niceness=10):  # niced (CFS weight 110 against 1024): they preempt the run, take ~10 % of it
         kill_repro_when(other, lambda: chunks.is_dir() and any(f.is_file() for f in chunks.rglob("*")))
         assert "flow@bf-d1" not in (lock.read_text() if lock.is_file() else "")  # killed inside the stage
         kill_repro_when(other, epochs.is_file)
