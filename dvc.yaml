@@ -3,8 +3,10 @@
 # versions it runs with: a refreshed lock reruns everything). Its params are read from
 # data/params.resolved.yaml, which the `params` stage writes from params.yaml: every value validated and
 # resolved for the active profile, so that switching `profile` (or editing a value of the other profile)
-# reruns exactly the stages whose resolved settings change. The matrices read train.flows, train.archs,
-# train.seeds and flow.methods; the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py).
+# reruns exactly the stages whose resolved settings change. The matrices read build.datasets (every
+# dataset read: its data, frames, variants and flow stores), build.flownet_pretraining, train.flows,
+# train.archs, train.seeds and flow.methods, as written in params.yaml (`lsvo params` checks them against
+# the active profile); the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py).
 stages:
   params:
     cmd: lsvo params
@@ -17,7 +19,9 @@ stages:
           cache: false
 
   data:
-    cmd: lsvo data
+    matrix:
+      dataset: ${build.datasets}
+    cmd: lsvo data --dataset ${item.dataset}
     deps:
       - requirements.lock
       - stages/raw.py
@@ -30,23 +34,24 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - dataset
-          - datasets.${dataset}.source
-          - datasets.${dataset}.sequences
-          - datasets.${dataset}.color
-          - datasets.${dataset}.camera
-          - datasets.${dataset}.layout
-          - datasets.${dataset}.frames
+          - datasets.${item.dataset}.source
+          - datasets.${item.dataset}.sequences
+          - datasets.${item.dataset}.color
+          - datasets.${item.dataset}.camera
+          - datasets.${item.dataset}.layout
+          - datasets.${item.dataset}.frames
           - synth
     outs:
-      - data/raw/${dataset}:
+      - data/raw/${item.dataset}:
           cache: false
 
   prepare:
-    cmd: lsvo prepare
+    matrix:
+      dataset: ${build.datasets}
+    cmd: lsvo prepare --dataset ${item.dataset}
     deps:
       - requirements.lock
-      - data/raw/${dataset}
+      - data/raw/${item.dataset}
       - stages/prepare.py
       - stages/common.py
       - pipeline/datasets
@@ -58,16 +63,17 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - dataset
-          - datasets.${dataset}
+          - datasets.${item.dataset}
     outs:
-      - data/frames/${dataset}
+      - data/frames/${item.dataset}
 
   variants:
-    cmd: lsvo variants
+    matrix:
+      dataset: ${build.datasets}
+    cmd: lsvo variants --dataset ${item.dataset}
     deps:
       - requirements.lock
-      - data/frames/${dataset}
+      - data/frames/${item.dataset}
       - stages/variants.py
       - stages/common.py
       - pipeline/variants.py
@@ -77,18 +83,19 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - dataset
-          - datasets.${dataset}
+          - datasets.${item.dataset}
           - variants
     outs:
-      - data/variants/${dataset}/index.json
+      - data/variants/${item.dataset}/index.json
 
   blur:
-    cmd: lsvo blur
+    matrix:
+      dataset: ${build.datasets}
+    cmd: lsvo blur --dataset ${item.dataset}
     deps:
       - requirements.lock
-      - data/raw/${dataset}
-      - data/frames/${dataset}
+      - data/raw/${item.dataset}
+      - data/frames/${item.dataset}
       - stages/blur.py
       - stages/common.py
       - pipeline/datasets
@@ -101,17 +108,18 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - dataset
-          - datasets.${dataset}
+          - datasets.${item.dataset}
           - blur
     outs:
-      - data/variants/${dataset}/blur
+      - data/variants/${item.dataset}/blur
 
   flownet_pretrain:
+    matrix:
+      world: ${build.flownet_pretraining}
     cmd: lsvo flownet pretrain
     deps:
       - requirements.lock
-      - data/raw/synthetic
+      - data/raw/${item.world}
       - stages/flownet.py
       - stages/common.py
       - pipeline/flow
@@ -125,7 +133,7 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - datasets.synthetic.train
+          - datasets.${item.world}.train
           - flownet
           - flow.flownet.checkpoint
     outs:
@@ -135,12 +143,13 @@ stages:
 
   flow:
     matrix:
+      dataset: ${build.datasets}
       method: ${flow.methods}
       variant: [d1, d2, d3]
-    cmd: lsvo flow compute --method ${item.method} --variant ${item.variant}
+    cmd: lsvo flow compute --dataset ${item.dataset} --method ${item.method} --variant ${item.variant}
     deps:
       - requirements.lock
-      - data/variants/${dataset}/index.json
+      - data/variants/${item.dataset}/index.json
       - stages/flow.py
       - stages/common.py
       - pipeline/flow
@@ -154,22 +163,22 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - dataset
-          - datasets.${dataset}
+          - datasets.${item.dataset}
           - flow.chunk
           - flow.dtype
           - flow.${item.method}
     outs:
-      - data/flow/${dataset}/${item.method}/${item.variant}.zarr:
+      - data/flow/${item.dataset}/${item.method}/${item.variant}.zarr:
           persist: true
 
   flow_blur:
     matrix:
+      dataset: ${build.datasets}
       method: ${flow.methods}
-    cmd: lsvo flow compute --method ${item.method} --variant d2blur
+    cmd: lsvo flow compute --dataset ${item.dataset} --method ${item.method} --variant d2blur
     deps:
       - requirements.lock
-      - data/variants/${dataset}/blur
+      - data/variants/${item.dataset}/blur
       - stages/flow.py
       - stages/common.py
       - pipeline/flow
@@ -183,22 +192,22 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - dataset
-          - datasets.${dataset}
+          - datasets.${item.dataset}
           - flow.chunk
           - flow.dtype
           - flow.${item.method}
     outs:
-      - data/flow/${dataset}/${item.method}/d2blur.zarr:
+      - data/flow/${item.dataset}/${item.method}/d2blur.zarr:
           persist: true
 
   flow_flownet:
     matrix:
+      dataset: ${build.datasets}
       variant: [d1, d2, d3]
-    cmd: lsvo flow compute --method flownet --variant ${item.variant}
+    cmd: lsvo flow compute --dataset ${item.dataset} --method flownet --variant ${item.variant}
     deps:
       - requirements.lock
-      - data/variants/${dataset}/index.json
+      - data/variants/${item.dataset}/index.json
       - data/models/flownet/flownet.pt
       - stages/flow.py
       - stages/common.py
@@ -213,20 +222,21 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - dataset
-          - datasets.${dataset}
+          - datasets.${item.dataset}
           - flow.chunk
           - flow.dtype
           - flow.flownet
     outs:
-      - data/flow/${dataset}/flownet/${item.variant}.zarr:
+      - data/flow/${item.dataset}/flownet/${item.variant}.zarr:
           persist: true
 
   flow_flownet_blur:
-    cmd: lsvo flow compute --method flownet --variant d2blur
+    matrix:
+      dataset: ${build.datasets}
+    cmd: lsvo flow compute --dataset ${item.dataset} --method flownet --variant d2blur
     deps:
       - requirements.lock
-      - data/variants/${dataset}/blur
+      - data/variants/${item.dataset}/blur
       - data/models/flownet/flownet.pt
       - stages/flow.py
       - stages/common.py
@@ -241,13 +251,12 @@ stages:
       - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
-          - dataset
-          - datasets.${dataset}
+          - datasets.${item.dataset}
           - flow.chunk
           - flow.dtype
           - flow.flownet
     outs:
-      - data/flow/${dataset}/flownet/d2blur.zarr:
+      - data/flow/${item.dataset}/flownet/d2blur.zarr:
           persist: true
 
   train_d1:

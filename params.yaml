@@ -9,11 +9,17 @@
 # No key is named `size` or `nfiles`: DVC 3's run cache leaves keys of those names out of its key
 # (dvc/stage/cache.py hashes stages without them), so a change of such a param would restore another
 # configuration's outputs (tests/test_config.py).
-# Switch by editing dataset / train_dataset / profile here and running `dvc repro` once the synthetic
-# world exists (`lsvo data` or `make run`; README: Profiles and datasets, Known gaps).
+# Switch by editing dataset / train_dataset / profile (and `build`, which names what to write) here and
+# running `dvc repro` (README: Profiles and datasets).
 dataset: synthetic        # the dataset flow, prediction and evaluation run on (a key of `datasets`)
 train_dataset: synthetic  # the dataset the networks train on (kitti-mini: synthetic, a sim-to-real transfer)
 profile: quick            # quick | study | paper
+
+build:                    # the graph's shape: dvc.yaml's matrices read these lists as written (DVC cannot
+                          # resolve profile values); `lsvo params` stops with the lists to write if they fall short
+  datasets: [synthetic]   # got, prepared and flowed: dataset, train_dataset, and synthetic while flownet.weights
+                          # is pretrain (kitti-mini: [synthetic, kitti-mini]; kitti, paper profile: [kitti])
+  flownet_pretraining: [synthetic]   # the world FlowNet pretrains on while flownet.weights is pretrain; [] for import
 
 datasets:
   synthetic:
@@ -99,7 +105,7 @@ flownet:                  # the FlowNet weights of flow.flownet.checkpoint
   weights: {quick: pretrain, paper: import}   # pretrain: on the synthetic world (below) | import: the public FlowNetS (`lsvo flownet import`)
   variant: S              # S | C
   width: {quick: 0.25, paper: 1.0}  # channel multiplier: the quick profile trains a narrow FlowNetS on CPU
-  steps: {quick: 1200, paper: 300000}
+  steps: {quick: 600, study: 1200, paper: 300000}   # quick: the 20-minute budget (validation 07 EPE 1.390 px d1 against 1.130 at 1200, 74 s less)
   batch_size: 8
   lr: {quick: 0.001, paper: 0.0001}
   lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (decays to 0 over the steps)

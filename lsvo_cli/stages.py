@@ -9,6 +9,8 @@ import typer
 
 from lsvo_cli.base import PARAMS, app, command, evaluate_app, flow_app, flownet_app, load
 
+DATASET = typer.Option(None, "--dataset", help="A dataset of params.yaml (dvc.yaml: each of build.datasets); default: `dataset`.")
+
 
 @command(app, "params")
 def params_stage(params: Path = PARAMS) -> None:
@@ -19,19 +21,19 @@ def params_stage(params: Path = PARAMS) -> None:
 
 
 @command(app, "data")
-def data_stage(params: Path = PARAMS) -> None:
-    """Stage: get the raw sequences of the active dataset into data/raw/<dataset>.
+def data_stage(dataset: Optional[str] = DATASET, params: Path = PARAMS) -> None:
+    """Stage: get the raw sequences of a dataset into data/raw/<dataset>.
 
     Renders the synthetic world, downloads KITTI/Malaga, or imports a local copy, as
     `datasets.<name>.source` in params.yaml says. Output: KITTI layout (Malaga: its own layout).
     """
     from stages import raw
 
-    raw.run(load(params))
+    raw.run(load(params), dataset)
 
 
 @command(app, "prepare")
-def prepare_stage(params: Path = PARAMS) -> None:
+def prepare_stage(dataset: Optional[str] = DATASET, params: Path = PARAMS) -> None:
     """Stage: resize every sequence (area interpolation) into data/frames/<dataset>/NN.h5.
 
     Input: data/raw/<dataset>. Output: one HDF5 frame store per sequence with images, poses,
@@ -39,29 +41,30 @@ def prepare_stage(params: Path = PARAMS) -> None:
     """
     from stages import prepare
 
-    prepare.run(load(params))
+    prepare.run(load(params), dataset)
 
 
 @command(app, "variants")
-def variants_stage(params: Path = PARAMS) -> None:
+def variants_stage(dataset: Optional[str] = DATASET, params: Path = PARAMS) -> None:
     """Stage: d1/d2/d3 index lists into the frame stores -> data/variants/<dataset>/index.json."""
     from stages import variants
 
-    variants.run(load(params))
+    variants.run(load(params), dataset)
 
 
 @command(app, "blur")
-def blur_stage(params: Path = PARAMS) -> None:
+def blur_stage(dataset: Optional[str] = DATASET, params: Path = PARAMS) -> None:
     """Stage: Gaussian-blurred d2 frames of the test sequences -> data/variants/<dataset>/blur/."""
     from stages import blur
 
-    blur.run(load(params))
+    blur.run(load(params), dataset)
 
 
 @command(flow_app, "compute")
 def flow_compute(
     method: str = typer.Option(..., help="bf | dis | farneback | flownet"),
     variant: str = typer.Option(..., help="d1 | d2 | d3 | d2blur"),
+    dataset: Optional[str] = DATASET,
     params: Path = PARAMS,
     scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (tcp://host:port); default local threads."),
 ) -> None:
@@ -71,7 +74,7 @@ def flow_compute(
     """
     from stages import flow
 
-    flow.run(load(params), method, variant, scheduler)
+    flow.run(load(params), dataset, method, variant, scheduler)
 
 
 @command(flownet_app, "pretrain")

@@ -238,12 +238,22 @@ class Evaluate:
 
 
 @dataclass(frozen=True)
+class Build:
+    """The graph's shape: dvc.yaml's matrices read these lists as written (DVC cannot resolve profile
+    values), so `Params.load` checks them against the active profile's settings."""
+
+    datasets: list[str]               # datasets whose raw data, frames, variants and flow stores are built
+    flownet_pretraining: list[Literal["synthetic"]]   # [synthetic] while flownet.weights is pretrain, else []
+
+
+@dataclass(frozen=True)
 class Params:
     """All of params.yaml, resolved for `profile`."""
 
     dataset: str                      # the dataset flow, prediction and evaluation run on
     train_dataset: str                # the dataset the networks train on
     profile: Profile
+    build: Build
     datasets: dict[str, Dataset]
     synth: Synth
     variants: Variants
@@ -275,11 +285,17 @@ class Params:
         if profile == "study" and len(parsed[profile].train.seeds) < STUDY_SEEDS:
             raise InputError(f"{path}: train.seeds: the study profile needs at least {STUDY_SEEDS} seeds, got "
                              f"{parsed[profile].train.seeds} (`make study` sets them)")
-        return dataclasses.replace(parsed[profile], profile=profile)
+        active = dataclasses.replace(parsed[profile], profile=profile)
+        _check_build(active, path)
+        return active
 
     def spec(self, name: str | None = None) -> Dataset:
         """The dataset `name` (default: the active `dataset`)."""
-        return self.datasets[name or self.dataset]
+        name = name or self.dataset
+        if name not in self.datasets:
+            raise InputError(f"unknown dataset {name!r}{_suggest(name, self.datasets)}: the datasets of params.yaml "
+                             f"are {', '.join(self.datasets)}")
+        return self.datasets[name]
 
     @property
     def test_data(self) -> Dataset:
@@ -324,6 +340,30 @@ def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
         raise InputError(f"{path}: datasets.{test.name}.resolution: {list(test.resolution)} differs from the "
                          f"networks' training resolution {list(trained.resolution)} (datasets.{trained.name})")
     return params
+
+
+def _check_build(params: Params, path: Path) -> None:
+    """`build` holds every dataset the active profile reads and the FlowNet pretraining it runs."""
+    for i, name in enumerate(params.build.datasets):
+        if name not in params.datasets:
+            _fail(path, f"build.datasets[{i}]", f"unknown dataset {name!r}{_suggest(name, params.datasets)}")
+    pretrains = params.flownet.weights == "pretrain"
+    reasons: dict[str, str] = {}
+    for key in ("dataset", "train_dataset"):
+        name = getattr(params, key)
+        reasons[name] = f"{reasons[name]}, {key}" if name in reasons else key
+    if pretrains:
+        reasons.setdefault("synthetic", "FlowNet pretrains on its training sequences (flownet.weights: pretrain)")
+    missing = [name for name in reasons if name not in params.build.datasets]
+    if missing:
+        wanted = params.build.datasets + missing
+        _fail(path, "build.datasets", f"{', '.join(f'{n} ({reasons[n]})' for n in missing)} not built: write "
+                                      f"build.datasets: [{', '.join(wanted)}]")
+    expected = ["synthetic"] if pretrains else []
+    if params.build.flownet_pretraining != expected:
+        why = "pretrain" if pretrains else "import (the imported checkpoint is used as it is)"
+        _fail(path, "build.flownet_pretraining", f"expected [{', '.join(expected)}] under profile {params.profile} "
+                                                 f"(flownet.weights: {why}), got {params.build.flownet_pretraining}")
 
 
 def _suggest(key: str, valid) -> str:

@@ -9,8 +9,8 @@ from pipeline.variants import BLURRED, blur_radius, group_name, write_blurred_va
 from stages.common import log, open_sequences
 
 
-def run(params: Params) -> None:
-    spec, blur = params.test_data, params.blur
+def run(params: Params, dataset: str | None = None) -> None:
+    spec, blur = params.spec(dataset), params.blur
     folder = experiments.blur_dir(spec.name)
     index = {}
     for sequence in open_sequences(spec):

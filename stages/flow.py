@@ -9,8 +9,12 @@ from pipeline.variants import BLURRED, read_index, select
 from stages.common import log, quiet
 
 
-def run(params: Params, method: str, variant: str, scheduler: str | None = None) -> None:
-    spec, settings = params.test_data, params.flow
+def run(params: Params, dataset: str | None, method: str, variant: str, scheduler: str | None = None) -> None:
+    spec, settings = params.spec(dataset), params.flow
+    if method == "flownet" and params.flownet.weights == "import":
+        from pipeline.flow.flownet.checkpoints import check_imported  # torch: only where FlowNet is imported
+
+        check_imported(settings.flownet.checkpoint)
     index_file = (experiments.blur_dir(spec.name) / "index.json" if variant in BLURRED
                   else experiments.variant_index(spec.name))
     groups = select(read_index(index_file), [variant])

@@ -1,8 +1,9 @@
-"""Stage `flownet_pretrain`: the FlowNet weights of the FlowNet flow, as `flownet.weights` says.
+"""Stage `flownet_pretrain@synthetic`: the FlowNet weights of the FlowNet flow, as `flownet.weights` says.
 
 `pretrain` (the quick profile; no public weights can be downloaded here): trained on FlyingChairs-
 like pairs mixed with pairs of the rendered driving world's training sequences. `import` (the paper
-profile): the public FlowNetS weights that `lsvo flownet import` wrote at the checkpoint path, checked.
+profile; build.flownet_pretraining is then empty and the graph has no such stage): the public FlowNetS
+weights that `lsvo flownet import` wrote at the checkpoint path, checked.
 """
 
 from __future__ import annotations
@@ -12,8 +13,7 @@ from pathlib import Path
 from pipeline import experiments
 from pipeline.config import Dataset, FlowNetPretrain, Params
 from pipeline.datasets.synthetic.pairs import cycle_random, driving_pairs
-from pipeline.errors import InputError
-from pipeline.flow.flownet.checkpoints import load_checkpoint
+from pipeline.flow.flownet.checkpoints import check_imported
 from pipeline.flow.flownet.pretrain import pretrain
 from stages.common import log, quiet
 
@@ -38,16 +38,3 @@ def pretrain_on_world(settings: FlowNetPretrain, world: Dataset, out: Path, prog
         seed=settings.seed, n_pairs=settings.chairs_pairs, extra_pairs=cycle_random(pool, settings.seed),
         extra_fraction=settings.driving_fraction, progress=not quiet() if progress is None else progress,
     )
-
-
-def check_imported(path: Path) -> dict:
-    """The info of an imported public checkpoint at `path`; InputError naming `lsvo flownet import` otherwise
-    (the paper's FlowNet features come from the public FlowNetS weights, never from self-pretraining)."""
-    how = (f"import the public FlowNetS weights first: `lsvo flownet import flownets_EPE1.951.pth.tar --source "
-           f"clement --out {path}` (or set flownet.weights: pretrain)")
-    if not path.is_file():
-        raise InputError(f"{path}: no FlowNet checkpoint: {how}")
-    _, info = load_checkpoint(path)
-    if info.get("source") == "pretrained":
-        raise InputError(f"{path}: self-pretrained, not public weights: {how}")
-    return {k: info.get(k) for k in ("variant", "source", "source_sha256")}

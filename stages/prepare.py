@@ -9,8 +9,8 @@ from pipeline.io import map_per_core
 from stages.common import log, open_sequences, progress_bar
 
 
-def run(params: Params) -> None:
-    spec = params.test_data
+def run(params: Params, dataset: str | None = None) -> None:
+    spec = params.spec(dataset)
     sequences = open_sequences(spec)
     total = sum(len(s) for s in sequences)
     log.info("prepare %s: %d sequences, %d frames -> %dx%d %s", spec.name, len(sequences), total,

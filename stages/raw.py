@@ -1,4 +1,4 @@
-"""Stage `data`: get the raw image sequences of the active dataset into data/raw/<dataset>.
+"""Stage `data`: get the raw image sequences of a dataset (default: the active one) into data/raw/<dataset>.
 
 The source in params decides: `synthetic` renders the built-in world, `download` fetches the
 official archives, anything else is a folder holding a local copy to import (validated, linked).
@@ -13,8 +13,8 @@ from pipeline.config import Params
 from stages.common import log, quiet
 
 
-def run(params: Params) -> None:
-    spec = params.test_data
+def run(params: Params, dataset: str | None = None) -> None:
+    spec = params.spec(dataset)
     target = experiments.raw_dir(spec.name)
     if spec.source == "synthetic":
         from pipeline.datasets.synthetic import render_dataset

@@ -8,8 +8,8 @@ from pipeline.variants import build_index, write_index
 from stages.common import log
 
 
-def run(params: Params) -> None:
-    spec = params.test_data
+def run(params: Params, dataset: str | None = None) -> None:
+    spec = params.spec(dataset)
     wanted: dict[str, list[str]] = {}
     for sequences, variants in ((spec.train + spec.validation, params.variants.train), (spec.test, params.variants.test)):
         for variant in variants:

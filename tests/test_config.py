@@ -31,8 +31,9 @@ def test_study_profile_is_quick_with_longer_trainings_and_three_seeds(tmp_path):
     study, quick = Params.load(tmp_path / "study.yaml"), Params.load(ROOT / "params.yaml")
     assert study.train.seeds == [0, 1, 2] and study.train.lsvo.epochs > quick.train.lsvo.epochs
     assert study.train.stvo.epochs == study.train.lsvo.epochs
-    for section in ("synth", "flow", "flownet", "baseline", "blur", "variants"):  # the same world and stores
+    for section in ("synth", "flow", "baseline", "blur", "variants"):  # the same world, BF stores and baseline
         assert getattr(study, section) == getattr(quick, section), section
+    assert (study.flownet.steps, quick.flownet.steps) == (1200, 600)  # quick: the 20-minute budget
 
 
 def test_synthetic_test_sequences_are_long_enough_for_every_kitti_length():
@@ -53,7 +54,10 @@ def test_project_params_load_for_every_profile_and_dataset(tmp_path):
     text = (ROOT / "params.yaml").read_text()
     for profile in ("quick", "study", "paper"):
         path = tmp_path / f"{profile}.yaml"
-        path.write_text(text.replace("profile: quick ", f"profile: {profile} ").replace("  seeds: [0] ", "  seeds: [0, 1, 2] "))
+        text_of = text.replace("profile: quick ", f"profile: {profile} ").replace("  seeds: [0] ", "  seeds: [0, 1, 2] ")
+        if profile == "paper":  # imported FlowNet weights: no pretraining stage
+            text_of = text_of.replace("flownet_pretraining: [synthetic]", "flownet_pretraining: []")
+        path.write_text(text_of)
         params = Params.load(path)
         assert params.profile == profile
         for spec in params.datasets.values():
@@ -101,9 +105,37 @@ def with_value(tmp_path: Path, dotted: str, value) -> Path:
     ("datasets.kitti.test", ["08", "11"], "datasets.kitti: train/validation/test sequences 11 not in its sequences"),
     ("datasets.synthetic.validation", ["07", "08"], "datasets.synthetic: sequences 08 in two of train/validation/test"),
     ("datasets.synthetic.validation", ..., "datasets.synthetic.validation: missing"),
+    ("build.datasets", ["synthetc"], "build.datasets[0]: unknown dataset 'synthetc' (did you mean 'synthetic'?)"),
+    ("build.flownet_pretraining", [], "build.flownet_pretraining: expected [synthetic] under profile quick "
+                                     "(flownet.weights: pretrain), got []"),
 ])
 def test_bad_values_are_one_line_errors_naming_the_key(tmp_path, dotted, value, message):
     path = with_value(tmp_path, dotted, value)
+    with pytest.raises(InputError) as error:
+        Params.load(path)
+    assert str(error.value) == f"{path}: {message}"
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"dataset": "kitti-mini"}, "build.datasets: kitti-mini (dataset) not built: write build.datasets: "
+                                "[synthetic, kitti-mini]"),
+    ({"dataset": "kitti", "train_dataset": "kitti", "build": {"datasets": ["kitti"], "flownet_pretraining": ["synthetic"]}},
+     "build.datasets: synthetic (FlowNet pretrains on its training sequences (flownet.weights: pretrain)) not "
+     "built: write build.datasets: [kitti, synthetic]"),
+    ({"profile": "paper", "dataset": "kitti", "train_dataset": "kitti"},
+     "build.datasets: kitti (dataset, train_dataset) not built: write build.datasets: [synthetic, kitti]"),
+    ({"profile": "paper", "dataset": "kitti", "train_dataset": "kitti", "build": {"datasets": ["kitti"]}},
+     "build.flownet_pretraining: expected [] under profile paper (flownet.weights: import (the imported checkpoint "
+     "is used as it is)), got ['synthetic']"),
+])
+def test_build_lists_must_cover_what_the_profile_reads(tmp_path, changes, message):
+    """dvc.yaml's matrices read `build` as written: a dataset the settings read but the graph does not build,
+    or a FlowNet pretraining the weights setting contradicts, stops with the lists to write."""
+    data = yaml.safe_load((ROOT / "params.yaml").read_text())
+    for key, value in changes.items():
+        data[key] = {**data[key], **value} if isinstance(value, dict) else value
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(data))
     with pytest.raises(InputError) as error:
         Params.load(path)
     assert str(error.value) == f"{path}: {message}"

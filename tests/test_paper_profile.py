@@ -13,8 +13,9 @@ from test_flownet import public_file
 from pipeline.config import Params
 from pipeline.errors import InputError
 from pipeline.experiments import Run
+from pipeline.flow.flownet.checkpoints import check_imported
 from pipeline.flow.flownet.networks import Layout
-from stages import flownet as flownet_stage
+from stages import params as params_stage
 from stages.train import config as train_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,6 +26,7 @@ def paper(tmp_path, monkeypatch) -> Params:
     """The project's params.yaml under the paper profile, run from an empty folder."""
     data = yaml.safe_load((ROOT / "params.yaml").read_text())
     data["profile"] = "paper"
+    data["build"]["flownet_pretraining"] = []
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(data))
     monkeypatch.chdir(tmp_path)
     return Params.load(tmp_path / "params.yaml")
@@ -43,12 +45,13 @@ def test_paper_settings(paper):
 
 
 def test_paper_profile_refuses_to_self_pretrain_flownet(paper):
+    """The `params` stage, upstream of every other, stops before any work without public weights."""
     checkpoint = Path(paper.flow.flownet.checkpoint)
     with pytest.raises(InputError) as error:
-        flownet_stage.run(paper)
+        params_stage.run(paper)
     assert str(error.value).startswith(f"{checkpoint}: no FlowNet checkpoint: import the public FlowNetS weights")
     assert "`lsvo flownet import flownets_EPE1.951.pth.tar --source clement" in str(error.value)
-    assert not checkpoint.exists()  # nothing trained in its place
+    assert not checkpoint.exists() and not params_stage.RESOLVED.exists()  # nothing trained, nothing written
 
 
 def test_paper_profile_runs_on_public_weights(paper, tmp_path):
@@ -65,8 +68,8 @@ def test_paper_profile_runs_on_public_weights(paper, tmp_path):
     result = CliRunner().invoke(app, ["flownet", "import", str(tmp_path / "flownets_EPE1.951.pth.tar"),
                                       "--source", "clement", "--out", str(checkpoint)])
     assert result.exit_code == 0, result.output
-    flownet_stage.run(paper)
-    assert flownet_stage.check_imported(checkpoint)["source"] == "clement"
+    params_stage.run(paper)
+    assert check_imported(checkpoint)["source"] == "clement" and params_stage.RESOLVED.is_file()
     frames = np.random.default_rng(0).integers(0, 255, (2, 1, 94, 300, 3), dtype=np.uint8)
     flow = compute_flow(frames[0], frames[1], "flownet", **{**paper.flow.method_params("flownet"),
                                                            "checkpoint": str(checkpoint)})
@@ -74,4 +77,4 @@ def test_paper_profile_runs_on_public_weights(paper, tmp_path):
     pretrain(tmp_path / "own.pt", variant="S", steps=1, batch_size=2, size=(64, 128), width=0.25, n_pairs=2,
              progress=False)
     with pytest.raises(InputError, match="self-pretrained, not public weights"):
-        flownet_stage.check_imported(tmp_path / "own.pt")
+        check_imported(tmp_path / "own.pt")

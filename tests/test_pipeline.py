@@ -24,6 +24,9 @@ import pytest
 import yaml
 import zarr
 from conftest import busy_cpus
+from test_flownet import public_file
+
+from pipeline.flow.flownet.networks import Layout
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -120,7 +123,8 @@ def project(tmp_path_factory, request) -> Iterator[Path]:
     project = make_project(tmp_path_factory.mktemp("pipeline"))
     failed = request.session.testsfailed
     ran = repro(project)
-    assert {"data", "prepare", "variants", "blur", "flownet_pretrain", "baseline", "evaluate", "report"} <= set(ran)
+    assert {"data@synthetic", "prepare@synthetic", "variants@synthetic", "blur@synthetic", "flownet_pretrain@synthetic",
+            "baseline", "evaluate", "report"} <= set(ran)
     assert len(ran) == 33
     yield project
     if request.session.testsfailed == failed:
@@ -192,15 +196,29 @@ def test_dvc_status_lists_exactly_the_stages_a_change_affects(project):
             return yaml.safe_dump(data, sort_keys=False)
         return apply
 
-    flownet = {"flownet_pretrain", "flow_flownet@d1", "flow_flownet@d2", "flow_flownet@d3", "flow_flownet_blur"}
+    flownet_flow = {"flow_flownet@synthetic-d1", "flow_flownet@synthetic-d2", "flow_flownet@synthetic-d3",
+                    "flow_flownet_blur@synthetic"}
+    flownet = {"flownet_pretrain@synthetic", *flownet_flow}
     lsvo_trainings = {f"{stage}@{flow}-lsvo-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")}
-    bf_flow = {"flow@bf-d1", "flow@bf-d2", "flow@bf-d3", "flow_blur@bf"}
+    bf_flow = {"flow@synthetic-bf-d1", "flow@synthetic-bf-d2", "flow@synthetic-bf-d3", "flow_blur@synthetic-bf"}
     trainings = {f"{stage}@{flow}-{arch}-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")
                  for arch in ("stvo", "lsvo")}
-    with change(params, set_value("profile", "paper")):
-        # the paper profile's FlowNet weights, Brox preset, training recipe and networks differ; the world,
-        # its frames, variants and blur, the geometric VO and the evaluation's settings do not
-        assert status(project) == flownet | bf_flow | trainings | {"report"}
+    def paper(text: str) -> str:
+        return set_value("build.flownet_pretraining", [])(set_value("profile", "paper")(text))
+
+    checkpoint = project / "data/models/flownet/flownet.pt"
+    pretrained = checkpoint.read_bytes()
+    public_file(project / "flownets.pth.tar", Layout("S"), "clement")
+    assert lsvo(project, "flownet", "import", "flownets.pth.tar", "--source", "clement", "--out",
+                str(checkpoint)).returncode == 0
+    try:
+        with change(params, paper):
+            # the paper profile's FlowNet weights (imported: no pretraining stage), Brox preset, training recipe
+            # and networks differ; the world, its frames, variants and blur, the geometric VO and the
+            # evaluation's settings do not
+            assert status(project) == flownet_flow | bf_flow | trainings | {"report"}
+    finally:
+        checkpoint.write_bytes(pretrained)
     with change(params, set_value("flow.bf.batch_size", 16)):
         assert status(project) == bf_flow
     with change(params, set_value("train.lsvo.lr", 0.0005)):
@@ -218,7 +236,7 @@ def test_blur_radius_reruns_only_the_blurred_branch(project):
     params["blur"]["radius"] = 5
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     ran = set(repro(project))
-    assert ran == {"params", "blur", "flow_blur@bf", "flow_flownet_blur", "baseline",
+    assert ran == {"params", "blur@synthetic", "flow_blur@synthetic-bf", "flow_flownet_blur@synthetic", "baseline",
                    *(f"predict_d1d3@{f}-{a}-0" for f in ("bf", "flownet") for a in ("stvo", "lsvo")),
                    "evaluate", "report"}
 
@@ -276,7 +294,7 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     epochs = other / "data/models/synthetic/bf-stvo-d1-s0/log.csv"
     with busy_cpus(2, niceness=10):  # niced (CFS weight 110 against 1024): they preempt the run, take ~10 % of it
         kill_repro_when(other, lambda: chunks.is_dir() and any(f.is_file() for f in chunks.rglob("*")))
-        assert "flow@bf-d1" not in (lock.read_text() if lock.is_file() else "")  # killed inside the stage
+        assert "flow@synthetic-bf-d1" not in (lock.read_text() if lock.is_file() else "")  # killed inside the stage
         kill_repro_when(other, epochs.is_file)
         assert len(epochs.read_text().splitlines()) == 2  # header and epoch 1 of 2: killed inside epoch 2
         assert "train_d1@bf-stvo-0" not in lock.read_text()
@@ -317,7 +335,8 @@ def test_dis_in_the_trained_flows_adds_its_columns(project):
     ran = set(repro(project))
     dis_runs = {f"{stage}@dis-{arch}-0" for stage in ("train_d1", "train_d1d3", "predict_d1", "predict_d1d3")
                 for arch in ("stvo", "lsvo")}
-    assert ran == {"params", "flow@dis-d1", "flow@dis-d2", "flow@dis-d3", "flow_blur@dis", *dis_runs,
+    assert ran == {"params", "flow@synthetic-dis-d1", "flow@synthetic-dis-d2", "flow@synthetic-dis-d3",
+                   "flow_blur@synthetic-dis", *dis_runs,
                    "evaluate", "report"}
     metrics = json.loads((project / "data/report/synthetic/metrics.json").read_text())
     for variant in ("d1", "d2", "d2 + blur"):

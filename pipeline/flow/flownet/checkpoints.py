@@ -166,3 +166,17 @@ def random_model(variant: str = "S") -> tuple[FlowNetBase, dict]:
     """Randomly initialised weights (FlowNetPytorch layout, clement normalisation), for tests."""
     model = build_flownet(Layout(variant=variant))
     return model.eval(), checkpoint_info(make_checkpoint(model, "random"))
+
+
+def check_imported(path: str | Path) -> dict:
+    """The info of an imported public checkpoint at `path`; InputError naming `lsvo flownet import` otherwise
+    (the paper's FlowNet features come from the public FlowNetS weights, never from self-pretraining)."""
+    path = Path(path)
+    how = (f"import the public FlowNetS weights first: `lsvo flownet import flownets_EPE1.951.pth.tar --source "
+           f"clement --out {path}` (or set flownet.weights: pretrain)")
+    if not path.is_file():
+        raise InputError(f"{path}: no FlowNet checkpoint: {how}")
+    _, info = load_checkpoint(path)
+    if info.get("source") == "pretrained":
+        raise InputError(f"{path}: self-pretrained, not public weights: {how}")
+    return {k: info.get(k) for k in ("variant", "source", "source_sha256")}
