@@ -51,7 +51,8 @@ FLOWNET_CHOICES = {
     "flownet data": {"driving world only (ours)": {"driving_fraction": 1.0},
                      "3/4 driving, 1/4 chairs": {"driving_fraction": 0.75}},
     "flownet lr schedule": {"cosine (ours)": {"lr_schedule": "cosine"}, "constant": {"lr_schedule": "constant"}},
-    "flownet steps": {"1200 (ours)": {"steps": 1200}, "600": {"steps": 600}},
+    "flownet steps": {"600 (quick)": {"steps": 600}, "1200 (study)": {"steps": 1200}},
+    "flownet lr": {"1e-3 (ours)": {"lr": 0.001}, "2e-3": {"lr": 0.002}},
 }
 
 
