@@ -110,10 +110,11 @@ def lsvo(project: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 def outputs(project: Path) -> dict:
-    """Output hashes from dvc.lock: the fingerprint of a run (training logs hold wall times: left out)."""
+    """Output hashes from dvc.lock, checkpoints included: the fingerprint of a run (training logs hold wall
+    times: left out)."""
     lock = yaml.safe_load((project / "dvc.lock").read_text())["stages"]
     return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])
-            if not o["path"].startswith("data/models/") or o["path"].endswith("flownet.pt")}
+            if not o["path"].endswith("/log.csv")}
 
 
 @pytest.fixture(scope="module")

@@ -194,9 +194,12 @@ def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, mon
         train(sources, tmp_path / "b", config, num_threads=1, checkpoint_seconds=0)
     assert load_checkpoint(tmp_path / "b" / "model.pt")["epoch"] == 1
     assert not list((tmp_path / "b").glob("*partial*"))
+    with open(tmp_path / "b" / "log.csv") as handle:
+        logged = [{"seconds": float(row["seconds"])} for row in csv.DictReader(handle)]
     monkeypatch.setattr(ChunkLoader, "batches", real)
     resumed = train(sources, tmp_path / "b", config, num_threads=1)
     assert without_seconds(resumed) == without_seconds(straight)
+    assert resumed[0]["seconds"] == logged[0]["seconds"]  # the resumed epoch keeps the wall time log.csv had
     a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
 
@@ -464,6 +467,9 @@ def test_training_is_identical_beside_a_cpu_hungry_process(tmp_path):
     assert [{k: v for k, v in row.items() if k != "seconds"} for row in quiet] == \
         [{k: v for k, v in row.items() if k != "seconds"} for row in loaded]
     a, b = (load_checkpoint(tmp_path / name / "model.pt") for name in ("quiet", "loaded"))
+    assert "seconds" not in a["history"][0] and "seconds" in quiet[0]  # wall times: log.csv only
+    # the whole file too (what DVC hashes: an equal retraining reruns no prediction)
+    assert (tmp_path / "quiet" / "model.pt").read_bytes() == (tmp_path / "loaded" / "model.pt").read_bytes()
     for key in a["model"]:
         assert torch.equal(a["model"][key], b["model"][key]), key
     assert all(torch.equal(x, y) for x, y in zip(

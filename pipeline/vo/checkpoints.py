@@ -1,5 +1,9 @@
 """A run's files: ``model.pt`` (weights, optimizer, RNG states, history and everything prediction
-needs; written atomically) and ``log.csv`` (one row per epoch, for ``dvc plots``)."""
+needs; written atomically) and ``log.csv`` (one row per epoch, for ``dvc plots``).
+
+Wall times (an epoch's ``seconds``) go to log.csv only: in model.pt they would make the checkpoints
+of two equal trainings differ, and rerun every prediction of a retraining that changed no weight.
+"""
 
 from __future__ import annotations
 
@@ -56,6 +60,23 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if missing:
         raise InputError(f"{path}: checkpoint lacks {', '.join(missing)}")
     return state
+
+
+WALL_TIME = "seconds"
+
+
+def without_wall_time(history: Sequence[dict]) -> list[dict]:
+    """The per-epoch rows as a checkpoint keeps them: everything but the wall time."""
+    return [{k: v for k, v in row.items() if k != WALL_TIME} for row in history]
+
+
+def with_logged_wall_time(history: Sequence[dict], log: str | os.PathLike) -> list[dict]:
+    """Checkpoint rows with the wall time that `log` (a log.csv) recorded for their epoch, where it has one."""
+    logged = {}
+    if Path(log).is_file():
+        with open(log, newline="") as handle:
+            logged = {int(row["epoch"]): float(row[WALL_TIME]) for row in csv.DictReader(handle) if row.get(WALL_TIME)}
+    return [{**row, WALL_TIME: logged[row["epoch"]]} if row["epoch"] in logged else dict(row) for row in history]
 
 
 def write_log(path: str | os.PathLike, history: Sequence[dict]) -> None:

@@ -18,7 +18,7 @@ from pipeline import geometry
 from pipeline.datasets.kitti import write_poses
 from pipeline.errors import InputError
 from pipeline.models import build_model
-from pipeline.vo.checkpoints import load_checkpoint
+from pipeline.vo.checkpoints import load_checkpoint, without_wall_time
 from pipeline.vo.device import autocast_dtype, precision_name
 from pipeline.vo.loader import Chunk, ChunkLoader, batch_transform, open_sources
 
@@ -65,7 +65,7 @@ class Predictor:
     def provenance(self) -> dict:
         """Where and in which precision the network trained (as its checkpoint records) and predicts now, and
         its per-epoch losses (the model is the last epoch's)."""
-        history = [{k: v for k, v in row.items() if k != "seconds"} for row in self.state.get("history", [])]
+        history = without_wall_time(self.state.get("history", []))  # checkpoints before 2026-12-18 kept it
         return {"train": {"device": self.state.get("device", "unrecorded"),
                           "precision": self.state.get("precision", "unrecorded")},
                 "predict": {"device": self.device.type, "precision": precision_name(self.autocast)},

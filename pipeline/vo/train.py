@@ -28,10 +28,13 @@ from pipeline.vo.checkpoints import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
     LOG_NAME,
+    WALL_TIME,
     load_checkpoint,
     rng_states,
     save_checkpoint,
     set_rng_states,
+    with_logged_wall_time,
+    without_wall_time,
     write_log,
 )
 from pipeline.vo.device import autocast_dtype, physical_cores, precision_name
@@ -156,7 +159,7 @@ def train(
             optimizer.load_state_dict(state["optimizer"])
             scaler.load_state_dict(state["scaler"])
             set_rng_states(state["rng"])
-            history = list(state["history"])
+            history = with_logged_wall_time(state["history"], out_dir / LOG_NAME)
             log.info("%s: resuming after epoch %d", path, state["epoch"])
         else:
             log.warning("%s: written with another configuration; training afresh", path)
@@ -179,7 +182,7 @@ def train(
                 val_losses = _run_epoch(model, val_loader.epoch(), len(val_loader), losses, device_, amp,
                                         f"{label} val", show)
             row.update({f"val_{k}": v for k, v in val_losses.items()})
-        row["seconds"] = round(time.perf_counter() - began, 3)
+        row[WALL_TIME] = round(time.perf_counter() - began, 3)
         history.append(row)
         log.info("%s: %s", label, ", ".join(f"{k} {v:.6g}" for k, v in row.items() if k != "epoch"))
         if epoch + 1 == config.epochs or time.perf_counter() - saved >= checkpoint_seconds:
@@ -190,7 +193,7 @@ def train(
                 "rotation": config.rotation, "network": config.network, "config": dataclasses.asdict(config),
                 "config_hash": digest,
                 "device": device_.type, "precision": precision_name(amp),
-                "sources": [list(s) for s in sources], "epoch": epoch + 1, "history": history,
+                "sources": [list(s) for s in sources], "epoch": epoch + 1, "history": without_wall_time(history),
                 "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
                 "rng": rng_states(),
             })
