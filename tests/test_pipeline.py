@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 import zarr
 from conftest import busy_cpus
@@ -110,11 +111,21 @@ def lsvo(project: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 def outputs(project: Path) -> dict:
-    """Output hashes from dvc.lock, checkpoints included: the fingerprint of a run (training logs hold wall
-    times: left out)."""
+    """Output hashes from dvc.lock: the fingerprint of a run. Training logs hold wall times and a resumed
+    run's checkpoint pickles its strings with other sharing: left out (`same_weights` compares those)."""
     lock = yaml.safe_load((project / "dvc.lock").read_text())["stages"]
     return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])
-            if not o["path"].endswith("/log.csv")}
+            if not o["path"].startswith("data/models/") or o["path"].endswith("flownet.pt")}
+
+
+def same_weights(a: Path, b: Path) -> bool:
+    """Whether two training checkpoints hold bit-identical weights and optimizer state."""
+    from pipeline.vo.checkpoints import load_checkpoint
+
+    x, y = load_checkpoint(a), load_checkpoint(b)
+    tensors = [[t for s in c["optimizer"]["state"].values() for t in s.values() if torch.is_tensor(t)] for c in (x, y)]
+    return (x["model"].keys() == y["model"].keys() and all(torch.equal(x["model"][k], y["model"][k]) for k in x["model"])
+            and len(tensors[0]) == len(tensors[1]) and all(torch.equal(p, q) for p, q in zip(*tensors)))
 
 
 @pytest.fixture(scope="module")
@@ -310,6 +321,8 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     assert {k: v for k, v in ours.items() if k not in from_flownet} == \
         {k: v for k, v in theirs.items() if k not in from_flownet}
     assert set(ours) == set(theirs)
+    for run in sorted((project / "data/models/synthetic").glob("bf-*")):  # the killed one among them
+        assert same_weights(other / run.relative_to(project) / "model.pt", run / "model.pt"), run.name
     for path in sorted(p for p in from_flownet if p.endswith(".zarr")):
         stores = [zarr.open_group(str(root / path), mode="r") for root in (other, project)]
         for group in stores[1].group_keys():

@@ -2,7 +2,9 @@
 needs; written atomically) and ``log.csv`` (one row per epoch, for ``dvc plots``).
 
 Wall times (an epoch's ``seconds``) go to log.csv only: in model.pt they would make the checkpoints
-of two equal trainings differ, and rerun every prediction of a retraining that changed no weight.
+of two equal trainings differ, and rerun every prediction of a retraining that changed no weight. (A
+resumed run's file can still differ from an uninterrupted one's in how its pickle shares equal strings;
+its weights do not.)
 """
 
 from __future__ import annotations
