@@ -21,10 +21,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 import yaml
 import zarr
-from conftest import busy_cpus
+from conftest import busy_cpus, same_weights
 from test_flownet import public_file
 
 from pipeline.flow.flownet.networks import Layout
@@ -117,15 +116,6 @@ def outputs(project: Path) -> dict:
     return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])
             if not o["path"].startswith("data/models/") or o["path"].endswith("flownet.pt")}
 
-
-def same_weights(a: Path, b: Path) -> bool:
-    """Whether two training checkpoints hold bit-identical weights and optimizer state."""
-    from pipeline.vo.checkpoints import load_checkpoint
-
-    x, y = load_checkpoint(a), load_checkpoint(b)
-    tensors = [[t for s in c["optimizer"]["state"].values() for t in s.values() if torch.is_tensor(t)] for c in (x, y)]
-    return (x["model"].keys() == y["model"].keys() and all(torch.equal(x["model"][k], y["model"][k]) for k in x["model"])
-            and len(tensors[0]) == len(tensors[1]) and all(torch.equal(p, q) for p, q in zip(*tensors)))
 
 
 @pytest.fixture(scope="module")

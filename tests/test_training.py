@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 import torch
 import zarr
-from conftest import busy_cpus, train_config
+from conftest import busy_cpus, same_weights, train_config
 
 from pipeline.datasets.kitti import read_poses
 from pipeline.errors import InputError
 from pipeline.flowstore import open_flow_group
 from pipeline.geometry import pose_to_target, target_to_pose, trajectory_from_targets
 from pipeline.schedule import learning_rate
-from pipeline.vo.checkpoints import load_checkpoint
+from pipeline.vo.checkpoints import load_checkpoint, without_wall_time
 from pipeline.vo.device import cpu_has_native_bf16
 from pipeline.vo.loader import (
     ChunkLoader,
@@ -154,10 +154,6 @@ def weights(path: Path) -> dict[str, torch.Tensor]:
     return load_checkpoint(path)["model"]
 
 
-def without_seconds(rows: list[dict]) -> list[dict]:
-    return [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
-
-
 CONFIG = train_config("lsvo", epochs=2, batch_size=4, lr=1e-4, lr_schedule="constant", seed=0, val_sequences=("01",),
                       buffer_chunks=2, flow_scale=1 / 255, beta=20.0)
 
@@ -166,10 +162,10 @@ def test_resume_equals_uninterrupted_and_is_deterministic(store, tmp_path):
     sources = [(store, "00_d1"), (store, "01_d1")]
     straight = train(sources, tmp_path / "a", CONFIG, num_threads=1)
     first = train(sources, tmp_path / "c", dataclasses.replace(CONFIG, epochs=1), num_threads=1)
-    assert without_seconds(first) == without_seconds(straight[:1])  # same seed and data: same metrics
+    assert without_wall_time(first) == without_wall_time(straight[:1])  # same seed and data: same metrics
     assert load_checkpoint(tmp_path / "c" / "model.pt")["epoch"] == 1
     resumed = train(sources, tmp_path / "c", CONFIG, num_threads=1)
-    assert without_seconds(resumed) == without_seconds(straight)
+    assert without_wall_time(resumed) == without_wall_time(straight)
     a, c = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "c" / "model.pt")
     assert a.keys() == c.keys() and all(torch.equal(a[k], c[k]) for k in a)
     other = train(sources, tmp_path / "d", dataclasses.replace(CONFIG, seed=1, epochs=1), num_threads=1)
@@ -198,7 +194,7 @@ def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, mon
         logged = [{"seconds": float(row["seconds"])} for row in csv.DictReader(handle)]
     monkeypatch.setattr(ChunkLoader, "batches", real)
     resumed = train(sources, tmp_path / "b", config, num_threads=1)
-    assert without_seconds(resumed) == without_seconds(straight)
+    assert without_wall_time(resumed) == without_wall_time(straight)
     assert resumed[0]["seconds"] == logged[0]["seconds"]  # the resumed epoch keeps the wall time log.csv had
     a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -267,7 +263,7 @@ def test_changed_config_trains_afresh(store, tmp_path):
     config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=1)
     train(sources, tmp_path / "r", dataclasses.replace(config, lr=1e-2), num_threads=1)
     fresh = train(sources, tmp_path / "r", config, num_threads=1)
-    assert without_seconds(fresh) == without_seconds(train(sources, tmp_path / "s", config, num_threads=1))
+    assert without_wall_time(fresh) == without_wall_time(train(sources, tmp_path / "s", config, num_threads=1))
 
 
 def test_changed_flow_trains_afresh(store, tmp_path):
@@ -282,7 +278,7 @@ def test_changed_flow_trains_afresh(store, tmp_path):
     assert [row["epoch"] for row in extended] == [1, 2]
     assert load_checkpoint(tmp_path / "r" / "model.pt")["epoch"] == 2
     straight = train(sources, tmp_path / "s", dataclasses.replace(config, epochs=2), num_threads=1)
-    assert without_seconds(extended) == without_seconds(straight)
+    assert without_wall_time(extended) == without_wall_time(straight)
 
 
 @pytest.fixture
@@ -464,14 +460,9 @@ def test_training_is_identical_beside_a_cpu_hungry_process(tmp_path):
     quiet = train(sources, tmp_path / "quiet", config, num_threads=2, checkpoint_seconds=1e9)
     with busy_cpus(2):
         loaded = train(sources, tmp_path / "loaded", config, num_threads=2, checkpoint_seconds=0)
-    assert [{k: v for k, v in row.items() if k != "seconds"} for row in quiet] == \
-        [{k: v for k, v in row.items() if k != "seconds"} for row in loaded]
+    assert without_wall_time(quiet) == without_wall_time(loaded)
     a, b = (load_checkpoint(tmp_path / name / "model.pt") for name in ("quiet", "loaded"))
     assert "seconds" not in a["history"][0] and "seconds" in quiet[0]  # wall times: log.csv only
     # the whole file too (what DVC hashes: an equal retraining reruns no prediction)
     assert (tmp_path / "quiet" / "model.pt").read_bytes() == (tmp_path / "loaded" / "model.pt").read_bytes()
-    for key in a["model"]:
-        assert torch.equal(a["model"][key], b["model"][key]), key
-    assert all(torch.equal(x, y) for x, y in zip(
-        (t for s in a["optimizer"]["state"].values() for t in s.values() if torch.is_tensor(t)),
-        (t for s in b["optimizer"]["state"].values() for t in s.values() if torch.is_tensor(t))))
+    assert same_weights(tmp_path / "quiet" / "model.pt", tmp_path / "loaded" / "model.pt")
