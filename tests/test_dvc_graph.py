@@ -67,3 +67,11 @@ def test_every_dependency_is_a_project_file_or_a_stage_output(tmp_path, switch):
     assert {n for n in stages if n.startswith("predict_d1@")} == {
         f"predict_d1@{flow}-{arch}-{seed}" for flow in params.train.flows for arch in params.train.archs
         for seed in params.train.seeds}
+
+
+def test_the_committed_lock_holds_only_stages_of_the_graph():
+    """DVC never drops the lock entry of a stage that left dvc.yaml, and it parses and rewrites the whole
+    dvc.lock around every stage it runs (pure-Python round-trip YAML): 33 stale entries cost the pipeline
+    about a second a stage. The committed lock is the default graph's, entries of other graphs pruned."""
+    locked = set(yaml.safe_load((ROOT / "dvc.lock").read_text())["stages"])
+    assert locked <= set(graph(ROOT))
