@@ -67,11 +67,11 @@ datasets:
 
 synth:
   frames: {quick: 200, paper: 400}        # per sequence, unless sequence_frames names it
-  sequence_frames:                        # validation 07 503 m; test 08 248 m, 09 979 m, 10 421 m (every length 100..800 m)
-    "07": 400
-    "08": {quick: 800, paper: 1600}
-    "09": {quick: 1300, paper: 1600}
-    "10": {quick: 800, paper: 1600}
+  sequence_frames:        # validation 07 503 m; test 08 / 09 / 10: quick 166 / 815 / 356 m (498 segments, every length
+    "07": 400             # 100..800 m; 2,100 frames: the 20-minute budget), study 248 / 979 / 421 m (742 segments)
+    "08": {quick: 400, study: 800, paper: 1600}
+    "09": {quick: 1200, study: 1300, paper: 1600}
+    "10": {quick: 500, study: 800, paper: 1600}
   width: {quick: 372, paper: 620}    # native render size: quick 30% of KITTI's 1241x376 (2.5x the 150 px network input,
   height: {quick: 113, paper: 188}   # blur radius 3 = 10 x 372 / 1241 exactly); paper half of KITTI's
   seed: 0

@@ -1,4 +1,4 @@
-"""Output and process helpers every layer shares: atomic output, per-core maps, progress bars.
+"""Output and process helpers every layer shares: atomic output, per-core and per-process maps, progress bars.
 
 Atomic output writes to a temporary name beside the target and renames it when complete: a crash
 or Ctrl-C leaves either the previous file or nothing, never a half-written output.
@@ -11,7 +11,8 @@ import hashlib
 import os
 import shutil
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 from typing import TypeVar
 
@@ -101,6 +102,20 @@ def map_per_core(function: Callable[[T], R], items: Sequence[T]) -> list[R]:
     if len(items) <= 1:
         return [function(item) for item in items]
     with ThreadPoolExecutor(min(len(items), os.cpu_count() or 1)) as pool:
+        return list(pool.map(function, items))
+
+
+def map_per_process(function: Callable[[T], R], items: Sequence[T], workers: int | None = None) -> list[R]:
+    """[function(item) for item in items], in order, on `workers` processes (default: one per core, at most
+    one per item): for Python-bound work that holds the GIL (evo's per-pair numpy, the numba renderer's
+    per-sequence setup). Spawned, not forked: a fork would copy the threads of OpenMP and friends in a
+    broken state. `function` and the items must pickle (a module-level function or a partial of one).
+    One worker runs everything in the calling process. Errors re-raise here."""
+    items = list(items)
+    workers = min(len(items), workers or os.cpu_count() or 1)
+    if workers <= 1:
+        return [function(item) for item in items]
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
         return list(pool.map(function, items))
 
 

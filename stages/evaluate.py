@@ -8,6 +8,8 @@ geometric run gets {"failed": true, "reason": ...} instead of numbers.
 from __future__ import annotations
 
 import json
+from functools import partial
+from pathlib import Path
 
 from pipeline import experiments
 from pipeline.config import Params
@@ -15,7 +17,7 @@ from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_t
 from pipeline.evaluation.kitti_metric import evaluate_sequences
 from pipeline.evaluation.odometry_io import write_evaluation
 from pipeline.frames import FrameStore
-from pipeline.io import atomic_path
+from pipeline.io import atomic_path, map_per_process
 from pipeline.variants import step_of
 from stages.common import log
 
@@ -27,6 +29,7 @@ def run(params: Params) -> None:
     fps = float(FrameStore(experiments.frame_store(spec.name, spec.test[0])).attrs["fps"]) if spec.test else 10.0
     root = experiments.evaluation_dir(spec.name)
     with atomic_path(root) as out:
+        jobs = []
         for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds,
                                      params.baseline.scale == "gt"):
             target = out / item.evaluation.relative_to(root)
@@ -36,11 +39,21 @@ def run(params: Params) -> None:
                 with atomic_path(target) as tmp:
                     tmp.write_text(json.dumps({"failed": True, "reason": reasons}, indent=1) + "\n")
                 continue
-            evaluation = evaluate_sequences(read_trajectories(item.predictions, gt[item.variant], item.variant),
-                                            mode=params.evaluate.mode, fps=fps, step=step_of(item.variant))
-            write_evaluation(target, evaluation)
-            log.info("%-26s %-7s t %6s %%  r %s deg/m  (%d segments)", item.predictions.name, item.variant,
-                     _fmt(evaluation["t_err_pct"], 2), _fmt(evaluation["r_err_deg_per_m"], 4), evaluation["segments"])
+            jobs.append((item.predictions, item.variant, gt[item.variant], target))
+        # evo's RPE is Python-bound (a rotation log per pair): one process per core
+        scores = map_per_process(partial(_evaluate, mode=params.evaluate.mode, fps=fps), jobs)
+        for (predictions, variant, _, _), (t_err, r_err, segments) in zip(jobs, scores):
+            log.info("%-26s %-7s t %6s %%  r %s deg/m  (%d segments)", predictions.name, variant,
+                     _fmt(t_err, 2), _fmt(r_err, 4), segments)
+
+
+def _evaluate(job: tuple[Path, str, dict, Path], mode: str, fps: float) -> tuple[float | None, float | None, int]:
+    """Evaluate one (predictions, variant, ground truth, target) and write it; (t %, r deg/m, segments)."""
+    predictions, variant, gt, target = job
+    evaluation = evaluate_sequences(read_trajectories(predictions, gt, variant), mode=mode, fps=fps,
+                                    step=step_of(variant))
+    write_evaluation(target, evaluation)
+    return evaluation["t_err_pct"], evaluation["r_err_deg_per_m"], evaluation["segments"]
 
 
 def _fmt(value: float | None, digits: int) -> str:

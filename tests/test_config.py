@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 
@@ -31,23 +31,42 @@ def test_study_profile_is_quick_with_longer_trainings_and_three_seeds(tmp_path):
     study, quick = Params.load(tmp_path / "study.yaml"), Params.load(ROOT / "params.yaml")
     assert study.train.seeds == [0, 1, 2] and study.train.lsvo.epochs > quick.train.lsvo.epochs
     assert study.train.stvo.epochs == study.train.lsvo.epochs
-    for section in ("synth", "flow", "baseline", "blur", "variants"):  # the same world, BF stores and baseline
+    for section in ("flow", "baseline", "blur", "variants"):  # the same BF stores and baseline
         assert getattr(study, section) == getattr(quick, section), section
+    # the same world; only the test sequences are longer (quick's are cut to the 20-minute budget)
+    spec = quick.spec("synthetic")
+    assert study.spec("synthetic") == spec
+    assert replace(study.synth, sequence_frames={}) == replace(quick.synth, sequence_frames={})
+    for name in spec.train + spec.validation:
+        assert study.synth.frames_of(name) == quick.synth.frames_of(name), name
+    assert all(study.synth.frames_of(name) > quick.synth.frames_of(name) for name in spec.test)
     assert (study.flownet.steps, quick.flownet.steps) == (1200, 600)  # quick: the 20-minute budget
 
 
-def test_synthetic_test_sequences_are_long_enough_for_every_kitti_length():
+@pytest.mark.parametrize("profile", ["quick", "study"])
+def test_synthetic_test_sequences_hold_the_segments_the_results_need(tmp_path, profile):
+    """The results issue's floor, on the ground-truth trajectories: at least 300 KITTI segments on d1 and
+    150 on d2 (d2 + blur keeps d2's frames), pooled over 08-10, every length 100..800 m on d1, and
+    segments on every test sequence."""
     from pipeline.datasets.synthetic.dataset import sequence_trajectory
+    from pipeline.evaluation.kitti_metric import LENGTHS_M, segment_errors
 
-    params = Params.load(ROOT / "params.yaml")
+    text = (ROOT / "params.yaml").read_text().replace("profile: quick ", f"profile: {profile} ")
+    (tmp_path / "params.yaml").write_text(text.replace("  seeds: [0] ", "  seeds: [0, 1, 2] "))
+    params = Params.load(tmp_path / "params.yaml")
     spec = params.spec("synthetic")
     assert [params.synth.frames_of(name) for name in spec.train] == [params.synth.frames] * len(spec.train)
-    lengths = {}
+    counts, lengths = {1: 0, 2: 0}, set()
     for name in spec.test:
         poses = sequence_trajectory(name, params.synth.frames_of(name), params.synth.seed).poses
-        lengths[name] = float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
-    assert max(lengths.values()) > 900, lengths  # 800 m segments exist (KITTI's longest length)
-    assert min(lengths.values()) > 200, lengths
+        for step in counts:
+            segments = segment_errors(poses[::step], poses[::step], step=step)
+            assert len(segments), (name, step)
+            counts[step] += len(segments)
+            lengths |= set(segments.length.tolist()) if step == 1 else set()
+    assert counts[1] >= 300 and counts[2] >= 150, counts
+    assert lengths == set(LENGTHS_M)
+    assert counts == ({1: 498, 2: 498} if profile == "quick" else {1: 742, 2: 741})  # the README's counts
 
 
 def test_project_params_load_for_every_profile_and_dataset(tmp_path):

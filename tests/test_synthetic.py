@@ -166,9 +166,10 @@ def test_default_set_is_car_like():
 
 
 def test_deterministic_bytes(tiny, tmp_path):
-    render_dataset(tmp_path / "again", ["08"], frames=N, width=W, height=H, seed=0, progress=False)
+    """The same files whatever the worker count (two spawned renderers here, one in `tiny`)."""
+    render_dataset(tmp_path / "again", ["08", "00"], frames=N, width=W, height=H, seed=0, progress=False, workers=2)
     files = sorted(p.relative_to(tmp_path / "again") for p in (tmp_path / "again").rglob("*") if p.is_file())
-    assert len(files) == N + 4
+    assert len(files) == 2 * (N + 4)
     for rel in files:
         assert (tmp_path / "again" / rel).read_bytes() == (tiny / rel).read_bytes(), rel
     render_dataset(tmp_path / "other", ["08"], frames=N, width=W, height=H, seed=1, progress=False)

@@ -19,9 +19,7 @@ import sys
 import time
 import zlib
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from functools import partial
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +29,7 @@ from pipeline.datasets.synthetic.groundtruth import DEPTH_FILE
 from pipeline.datasets.synthetic.motion import Trajectory, generate_trajectory
 from pipeline.datasets.synthetic.render import camera_matrix, render_frame
 from pipeline.datasets.synthetic.scene import build_scene
-from pipeline.io import atomic_path
+from pipeline.io import atomic_path, map_per_process
 
 DEFAULT_SEQUENCES = tuple(f"{i:02d}" for i in range(11))
 PNG_COMPRESSION = 1
@@ -115,20 +113,18 @@ def render_dataset(root: Path, sequences: Sequence[str] = DEFAULT_SEQUENCES, fra
     and appearance.
     """
     counts = {name: frames[name] if isinstance(frames, Mapping) else frames for name in sequences}
-    job = partial(_render_into, width=width, height=height, seed=seed, supersample=supersample, progress=progress)
     order = sorted(sequences, key=lambda name: -counts[name])
     with atomic_path(Path(root)) as tmp:
         tmp.mkdir(parents=True)
-        if workers > 1 and len(sequences) > 1:
-            with ProcessPoolExecutor(min(workers, len(sequences)), mp_context=get_context("spawn")) as pool:
-                list(pool.map(job, [tmp] * len(order), order, [counts[name] for name in order]))
-        else:
-            for name in order:
-                job(tmp, name, counts[name])
+        job = partial(_render_into, tmp, width=width, height=height, seed=seed, supersample=supersample,
+                      progress=progress)
+        map_per_process(job, [(name, counts[name]) for name in order], workers)
 
 
-def _render_into(root: Path, name: str, frames: int, **kwargs) -> None:
+def _render_into(root: Path, sequence: tuple[str, int], **kwargs) -> None:
+    """Render one (name, frames) sequence into `root` (a worker of render_dataset)."""
     import cv2
 
     cv2.setNumThreads(1)
+    name, frames = sequence
     render_sequence(root, name, frames=frames, **kwargs)
