@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 os.environ.setdefault("CI", "1")  # no progress bars in tests
 
@@ -84,12 +83,3 @@ def tiny_kitti(tmp_path: Path) -> Path:
         make_kitti(root, name, seed=int(name))
     return root
 
-
-def same_weights(a: Path, b: Path) -> bool:
-    """Whether two training checkpoints hold bit-identical weights and optimizer state."""
-    from pipeline.vo.checkpoints import load_checkpoint
-
-    x, y = load_checkpoint(a), load_checkpoint(b)
-    tensors = [[t for s in c["optimizer"]["state"].values() for t in s.values() if torch.is_tensor(t)] for c in (x, y)]
-    return (x["model"].keys() == y["model"].keys() and all(torch.equal(x["model"][k], y["model"][k]) for k in x["model"])
-            and len(tensors[0]) == len(tensors[1]) and all(torch.equal(p, q) for p, q in zip(*tensors)))

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import yaml
 import zarr
-from conftest import busy_cpus, same_weights
+from conftest import busy_cpus
 from test_flownet import public_file
 
 from pipeline.flow.flownet.networks import Layout
@@ -110,11 +110,10 @@ def lsvo(project: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 def outputs(project: Path) -> dict:
-    """Output hashes from dvc.lock: the fingerprint of a run. Training logs hold wall times and a resumed
-    run's checkpoint pickles its strings with other sharing: left out (`same_weights` compares those)."""
+    """Output hashes from dvc.lock: the fingerprint of a run, checkpoints included (they keep no wall
+    times, and a resumed one pickles as an uninterrupted one)."""
     lock = yaml.safe_load((project / "dvc.lock").read_text())["stages"]
-    return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])
-            if not o["path"].startswith("data/models/") or o["path"].endswith("flownet.pt")}
+    return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])}
 
 
 
@@ -288,7 +287,8 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     """A fresh copy, run beside two busy-looping processes (other thread interleavings than the first
     run's), killed (SIGKILL, the whole dvc process group) while BF flow chunks are being written and
     again after the first epoch of a training, then `dvc repro` to the end: its outputs equal those of
-    the uninterrupted, unloaded run (two runs from scratch are identical too)."""
+    the uninterrupted, unloaded run, the killed training's model.pt byte for byte among them (two runs
+    from scratch are identical too)."""
     other = make_project(tmp_path)
     shutil.copy2(project / "params.yaml", other / "params.yaml")  # the module's project has changed params
     lock = other / "dvc.lock"
@@ -311,8 +311,6 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     assert {k: v for k, v in ours.items() if k not in from_flownet} == \
         {k: v for k, v in theirs.items() if k not in from_flownet}
     assert set(ours) == set(theirs)
-    for run in sorted((project / "data/models/synthetic").glob("bf-*")):  # the killed one among them
-        assert same_weights(other / run.relative_to(project) / "model.pt", run / "model.pt"), run.name
     for path in sorted(p for p in from_flownet if p.endswith(".zarr")):
         stores = [zarr.open_group(str(root / path), mode="r") for root in (other, project)]
         for group in stores[1].group_keys():

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 import zarr
-from conftest import busy_cpus, same_weights, train_config
+from conftest import busy_cpus, train_config
 
 from pipeline.datasets.kitti import read_poses
 from pipeline.errors import InputError
@@ -168,6 +168,8 @@ def test_resume_equals_uninterrupted_and_is_deterministic(store, tmp_path):
     assert without_wall_time(resumed) == without_wall_time(straight)
     a, c = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "c" / "model.pt")
     assert a.keys() == c.keys() and all(torch.equal(a[k], c[k]) for k in a)
+    # the whole file: what DVC hashes (a resumed training reruns no prediction)
+    assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "c" / "model.pt").read_bytes()
     other = train(sources, tmp_path / "d", dataclasses.replace(CONFIG, seed=1, epochs=1), num_threads=1)
     assert other[0]["train_loss"] != straight[0]["train_loss"]
 
@@ -198,6 +200,7 @@ def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, mon
     assert resumed[0]["seconds"] == logged[0]["seconds"]  # the resumed epoch keeps the wall time log.csv had
     a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
 
 
 def test_checkpoints_are_written_at_most_every_checkpoint_seconds_and_after_the_last_epoch(store, tmp_path,
@@ -217,6 +220,7 @@ def test_checkpoints_are_written_at_most_every_checkpoint_seconds_and_after_the_
     assert len(history) == 3 and len((tmp_path / "a" / "log.csv").read_text().splitlines()) == 4
     a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
 
 
 def test_cosine_schedule_decays_per_batch_and_ties_the_weights_to_the_epochs(store, tmp_path):
@@ -467,4 +471,3 @@ def test_training_is_identical_beside_a_cpu_hungry_process(tmp_path, precision):
     assert a["precision"] == b["precision"] == precision
     # the whole file too (what DVC hashes: an equal retraining reruns no prediction)
     assert (tmp_path / "quiet" / "model.pt").read_bytes() == (tmp_path / "loaded" / "model.pt").read_bytes()
-    assert same_weights(tmp_path / "quiet" / "model.pt", tmp_path / "loaded" / "model.pt")

@@ -2,17 +2,18 @@
 needs; written atomically) and ``log.csv`` (one row per epoch, for ``dvc plots``).
 
 Wall times (an epoch's ``seconds``) go to log.csv only: in model.pt they would make the checkpoints
-of two equal trainings differ, and rerun every prediction of a retraining that changed no weight. (A
-resumed run's file can still differ from an uninterrupted one's in how its pickle shares equal strings;
-its weights do not.)
+of two equal trainings differ, and rerun every prediction of a retraining that changed no weight. A
+resumed run writes the same bytes as an uninterrupted one too (`canonical`).
 """
 
 from __future__ import annotations
 
 import csv
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -37,9 +38,27 @@ def set_rng_states(states: dict) -> None:
         torch.cuda.set_rng_state_all(states["cuda"])
 
 
+def canonical(value: Any) -> Any:
+    """`value` with every str interned and every dict, list and tuple rebuilt; tensors as they are.
+
+    Pickle writes an object once and refers back to it after, so two equal states pickle to equal bytes
+    only if their equal strings and containers are shared alike. A resumed training's optimizer groups
+    and history come back from the unpickled checkpoint, each key its own string ('lr' apart from the
+    config's 'lr'): made canonical, both runs share every equal string and no container.
+    """
+    if isinstance(value, str):
+        return sys.intern(value)
+    if isinstance(value, dict):
+        return type(value)((canonical(k), canonical(v)) for k, v in value.items())
+    if isinstance(value, (list, tuple)):
+        return type(value)(canonical(v) for v in value)
+    return value
+
+
 def save_checkpoint(path: str | os.PathLike, state: dict) -> None:
-    """torch.save `state` atomically (a crash leaves the previous checkpoint)."""
-    save_torch(path, state)
+    """torch.save `state` atomically (a crash leaves the previous checkpoint); the weights as given (a
+    state_dict keeps its `_metadata`), the rest `canonical`: equal trainings, resumed or not, equal bytes."""
+    save_torch(path, {key: value if key == "model" else canonical(value) for key, value in state.items()})
 
 
 CHECKPOINT_KEYS = (
