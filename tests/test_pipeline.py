@@ -111,9 +111,11 @@ def lsvo(project: Path, *args: str) -> subprocess.CompletedProcess:
 
 def outputs(project: Path) -> dict:
     """Output hashes from dvc.lock: the fingerprint of a run, checkpoints included (they keep no wall
-    times, and a resumed one pickles as an uninterrupted one)."""
+    times, and a resumed one pickles as an uninterrupted one); the training logs, which keep the wall
+    times, left out."""
     lock = yaml.safe_load((project / "dvc.lock").read_text())["stages"]
-    return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])}
+    return {o["path"]: o.get("md5") for stage in lock.values() for o in stage.get("outs", [])
+            if not o["path"].endswith("/log.csv")}
 
 
 
