@@ -82,4 +82,3 @@ def tiny_kitti(tmp_path: Path) -> Path:
     for name in ("00", "01"):
         make_kitti(root, name, seed=int(name))
     return root
-
