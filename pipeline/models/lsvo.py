@@ -31,6 +31,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from pipeline.models.fastconv import FastConv2d
+
 
 def conv_out(size: int, kernel: int, stride: int = 1, padding: int = 0) -> int:
     """Output length of a convolution or pooling along one axis (floor mode)."""
@@ -44,8 +46,9 @@ class FlattenConcat(nn.Module):
         return torch.cat([t.flatten(1) for t in tensors], dim=1)
 
 
-def conv_relu(c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int = 0) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(c_in, c_out, kernel, stride, padding), nn.ReLU(inplace=True))
+def conv_relu(c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int = 0,
+              conv: type[nn.Conv2d] = nn.Conv2d) -> nn.Sequential:
+    return nn.Sequential(conv(c_in, c_out, kernel, stride, padding), nn.ReLU(inplace=True))
 
 
 class Dense(nn.Linear):
@@ -118,7 +121,7 @@ class LSVO(nn.Module):
         if min(h3, w3) < 2:
             raise ValueError(f"input {height}x{width} is too small for LS-VO: conv3 would be {h3}x{w3}, pool4 empty")
         self.conv1 = conv_relu(channels, 64, 7, 2, 3)
-        self.conv2 = conv_relu(64, 64, 5, 1, 2)
+        self.conv2 = conv_relu(64, 64, 5, 1, 2, FastConv2d)
         self.conv3 = conv_relu(64, 64, 3, 4, 1)
         self.conv4 = conv_relu(64, 64, 3, 1, 1)
         self.pool4 = nn.MaxPool2d(2)
