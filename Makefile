@@ -65,7 +65,7 @@ study: install
 # ruff (pyproject.toml's rules) first; pytest exits 5 when it collects nothing: that is a failure here, loudly.
 test: install
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q; rc=$$?; if [ $$rc -eq 5 ]; then echo "error: no tests collected" >&2; exit 1; fi; exit $$rc
+	$(PY) -m pytest -q --durations=25; rc=$$?; if [ $$rc -eq 5 ]; then echo "error: no tests collected" >&2; exit 1; fi; exit $$rc
 
 bench: install
 	$(PY) -m benchmarks.run_all

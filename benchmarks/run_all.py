@@ -28,6 +28,7 @@ BENCHMARKS = {
     "flownet": ["benchmarks.bench_flownet", "--repeats", "2"],
     "store": ["benchmarks.bench_store", "--repeats", "2"],
     "models": ["benchmarks.bench_models", "--repeats", "2"],
+    "roofline": ["benchmarks.bench_roofline", "--rounds", "1", "--layers"],
     "baseline": ["benchmarks.bench_baseline", "--blur-radius", "10"],
     "synthetic": ["benchmarks.bench_synthetic", "--frames", "40", "--sequences", "08"],
 }

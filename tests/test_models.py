@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from pipeline.models import build_model, input_channels, prepare_input
-from pipeline.models.summary import render_summary, summarize
+from pipeline.models.summary import render_summary, summarize, training_flops
 
 
 def shapes(arch: str, input_hw=(94, 300), channels: int = 2) -> dict[str, list[int]]:
@@ -52,6 +52,21 @@ def test_parameter_counts():
     stvo = summarize("stvo")
     assert stvo["params"] == 1216 + 11540 + 27408 * 1000 + 1000 + 6006 == 27_427_762
     assert summarize("lsvo", channels=3)["params"] == 37_674_138 + 64 * 49 + 6 + 1  # conv1 and upconv2 grow
+
+
+def test_flops_are_counted_from_the_layer_shapes():
+    lsvo = summarize("lsvo")
+    per_layer = {layer["name"]: layer["flops"] for layer in lsvo["layers"]}
+    assert per_layer == {
+        "conv1": 2 * 2 * 49 * 64 * 47 * 150, "conv2": 2 * 64 * 25 * 64 * 47 * 150, "conv3": 2 * 64 * 9 * 64 * 12 * 38,
+        "conv4": 2 * 64 * 9 * 64 * 12 * 38, "pool4": 0, "concat": 0, "fc1": 2 * 36480 * 1000, "fc2": 2 * 1000 * 1000,
+        "pose": 2 * 1000 * 6, "upconv1": 2 * 64 * 12 * 38 * 9 * 6, "upconv2": 2 * 6 * 47 * 150 * 2,
+    }
+    assert lsvo["flops"] == sum(per_layer.values()) == 1_677_808_208
+    # forward, weight and input gradients; the first layer's input (the flow) needs no gradient
+    assert training_flops(lsvo) == 3 * lsvo["flops"] - per_layer["conv1"] == 4_944_989_424
+    stvo = summarize("stvo", (47, 150))
+    assert training_flops(stvo) == 3 * stvo["flops"] - 2 * 2 * 9 * 64 * 23 * 74
 
 
 @pytest.mark.parametrize("hw", [(94, 300), (93, 301), (95, 299), (96, 298), (97, 297), (170, 224), (40, 56)])

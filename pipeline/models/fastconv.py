@@ -54,23 +54,23 @@ def fast_fft_size(n: int) -> int:
 
 
 @cache
-def _tap_transform(hf: int, wf: int, kernel: tuple[int, int], padding: tuple[int, int]) -> torch.Tensor:
-    """(hf * (wf // 2 + 1), ky * kx) complex64 E such that Re(P E) is the circular correlation of a
-    one-sided (rfft2) spectrum P at the kernel taps d = a - p (a < k): (1 / hf wf) sum_f c_f P_f
-    exp(2 pi i (f1 d1 / hf + f2 d2 / wf)), c_f = 2 for the half-spectrum's columns that stand for
-    two (1 for column 0 and, wf even, the last)."""
+def _tap_factors(hf: int, wf: int, kernel: tuple[int, int], padding: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row factor (hf, ky) and column factor (wf // 2 + 1, kx), complex64, of the inverse transform at the
+    kernel taps d = a - p (a < k): the circular correlation of a one-sided (rfft2) spectrum P is
+    Re(sum_f1 rows[f1, a] sum_f2 cols[f2, b] P[f1, f2]), rows = exp(2 pi i f1 d1 / hf), cols = c_f2 / (hf wf)
+    exp(2 pi i f2 d2 / wf), c_f2 = 2 for the half-spectrum's columns that stand for two (1 for column 0
+    and, wf even, the last). Separable, so two small products replace one over every frequency."""
     w2 = wf // 2 + 1
-    f1 = torch.arange(hf, dtype=torch.float64).view(hf, 1, 1, 1)
-    f2 = torch.arange(w2, dtype=torch.float64).view(1, w2, 1, 1)
-    d1 = (torch.arange(kernel[0], dtype=torch.float64) - padding[0]).view(1, 1, -1, 1)
-    d2 = (torch.arange(kernel[1], dtype=torch.float64) - padding[1]).view(1, 1, 1, -1)
-    weight = torch.full((w2,), 2.0, dtype=torch.float64)
-    weight[0] = 1.0
+    taps = [torch.arange(k, dtype=torch.float64) - p for k, p in zip(kernel, padding)]
+    weight = torch.full((w2, 1), 2.0 / (hf * wf), dtype=torch.float64)
+    weight[0] = 1.0 / (hf * wf)
     if wf % 2 == 0:
-        weight[-1] = 1.0
-    phase = 2 * math.pi * (f1 * d1 / hf + f2 * d2 / wf)
-    magnitude = (weight / (hf * wf)).view(1, w2, 1, 1).expand_as(phase)
-    return torch.polar(magnitude, phase).reshape(hf * w2, kernel[0] * kernel[1]).to(torch.complex64)
+        weight[-1] = 1.0 / (hf * wf)
+    rows = torch.polar(torch.ones(hf, kernel[0], dtype=torch.float64),
+                       2 * math.pi * torch.arange(hf, dtype=torch.float64).view(-1, 1) * taps[0] / hf)
+    cols = torch.polar(weight.expand(w2, kernel[1]),
+                       2 * math.pi * torch.arange(w2, dtype=torch.float64).view(-1, 1) * taps[1] / wf)
+    return rows.to(torch.complex64), cols.to(torch.complex64)
 
 
 def fft_grid(x_hw: tuple[int, int], padding: tuple[int, int]) -> tuple[int, int]:
@@ -88,7 +88,9 @@ def fft_weight_grad(x: torch.Tensor, grad: torch.Tensor, kernel: tuple[int, int]
     spectrum_x = torch.fft.rfft2(x, s=(hf, wf)).flatten(2).permute(2, 0, 1).contiguous()     # (F, B, C)
     spectrum_g = torch.fft.rfft2(grad, s=(hf, wf)).flatten(2).permute(2, 1, 0).contiguous()  # (F, C', B)
     cross = torch.bmm(spectrum_g.conj(), spectrum_x)                                         # (F, C', C)
-    taps = cross.flatten(1).transpose(0, 1) @ _tap_transform(hf, wf, tuple(kernel), tuple(padding))
+    rows, cols = _tap_factors(hf, wf, tuple(kernel), tuple(padding))
+    half = cross.view(hf, -1, grad.shape[1] * x.shape[1]).transpose(1, 2) @ cols             # (hf, C' C, kx)
+    taps = torch.einsum("hqb,ha->qab", half, rows)                                           # (C' C, ky, kx)
     return taps.real.reshape(grad.shape[1], x.shape[1], *kernel)
 
 
