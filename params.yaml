@@ -133,7 +133,7 @@ train:
   mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
-    epochs: {quick: 2, study: 6, paper: 100}   # quick: the 20-minute CPU budget (150x47, 2-core AVX2 CPU: 34 s an epoch of d1, ST-VO 4 s)
+    epochs: {quick: 2, study: 6, paper: 100}   # quick: the 20-minute CPU budget (150x47, 2-core AVX2 CPU: about 11 s an epoch of d1, ST-VO 2 s)
     batch_size: 32
     lr: 0.001
     lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (per batch, to 0 at the last epoch)
