@@ -32,7 +32,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,13 +43,11 @@ BATCH = 32
 
 
 def best_seconds(fn, repeats: int) -> float:
+    """The minimum wall time of `repeats` calls of fn() after one warm-up call."""
+    from benchmarks.bench_models import best
+
     fn()
-    times = []
-    for _ in range(repeats):
-        began = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - began)
-    return min(times)
+    return best(fn, repeats)
 
 
 def machine() -> dict:
@@ -184,15 +181,21 @@ def worker(arch: str, size: str, precision: str, epochs: int, threads: int, laye
     return result
 
 
+def run_with_code(code: Path, args: list[str], what: str) -> dict:
+    """`python args...` in a fresh process importing the pipeline from the checkout `code` (first on
+    PYTHONPATH, before this environment's editable install); its last line of output read as JSON."""
+    done = subprocess.run([sys.executable, *args], env={**os.environ, "PYTHONPATH": str(code)}, cwd=code,
+                          capture_output=True, text=True, check=False)
+    if done.returncode:
+        raise SystemExit(f"{code}: {what} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.splitlines()[-1])
+
+
 def measure(code: Path, arch: str, size: str, precision: str, epochs: int, threads: int, layers: bool) -> dict:
     """`worker` in a fresh process importing the pipeline from `code`."""
-    command = [sys.executable, str(Path(__file__).resolve()), "--worker", arch, size, precision,
-               "--epochs", str(epochs), "--threads", str(threads), *(["--layers"] if layers else [])]
-    env = {**os.environ, "PYTHONPATH": str(code)}
-    done = subprocess.run(command, env=env, cwd=code, capture_output=True, text=True, check=False)
-    if done.returncode:
-        raise SystemExit(f"{code}: {arch} {size} {precision} failed:\n{done.stderr[-2000:]}")
-    return json.loads(done.stdout.splitlines()[-1])
+    args = [str(Path(__file__).resolve()), "--worker", arch, size, precision, "--epochs", str(epochs),
+            "--threads", str(threads), *(["--layers"] if layers else [])]
+    return run_with_code(code, args, f"{arch} {size} {precision}")
 
 
 def main() -> None:

@@ -17,9 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -57,13 +54,12 @@ def worker(data: Path, arch: str, flow: str, seed: int) -> dict:
 
 
 def measure(code: Path, data: Path, arch: str, flow: str, seed: int) -> dict:
-    command = [sys.executable, str(Path(__file__).resolve()), "--worker", "--data", str(data), "--arch", arch,
-               "--flow", flow, "--seeds", str(seed)]
-    done = subprocess.run(command, env={**os.environ, "PYTHONPATH": str(code)}, cwd=code, capture_output=True,
-                          text=True, check=False)
-    if done.returncode:
-        raise SystemExit(f"{code}: {arch} {flow} seed {seed} failed:\n{done.stderr[-2000:]}")
-    return json.loads(done.stdout.splitlines()[-1])
+    """`worker` in a fresh process importing the pipeline from `code`."""
+    from benchmarks.bench_roofline import run_with_code
+
+    args = [str(Path(__file__).resolve()), "--worker", "--data", str(data), "--arch", arch, "--flow", flow,
+            "--seeds", str(seed)]
+    return run_with_code(code, args, f"{arch} {flow} seed {seed}")
 
 
 def main() -> None:

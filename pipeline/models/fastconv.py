@@ -8,11 +8,12 @@ output gradient with the flipped, transposed kernel); the weight gradient is a c
 input with the output gradient, which `fft_weight_grad` computes over one FFT of each, a product per
 frequency contracted over the batch, and an inverse transform evaluated at the k x k taps only.
 
-Measured with `benchmarks/bench_models.py --layers` on a 2-core AVX2 CPU, batch 32, float32, conv2 at
-LS-VO's quick input (2x47x150, conv2 on 24x75): forward 45 ms and input gradient 45-55 ms against
-oneDNN's 80-100 each, weight gradient 61 ms against 99-130. At the paper's 2x94x300 (conv2 on 47x150)
-the FFT weight gradient lost (449 ms against 366: its spectra, 66 MB, leave the caches), so it runs
-only up to `FFT_WEIGHT_GRAD_POINTS` grid points and oneDNN takes the rest.
+Measured on a 2-core AVX2 CPU (AMD EPYC), batch 32, float32, conv2 at LS-VO's quick input (2x47x150,
+conv2 on 24x75), alone: forward 30-47 ms and input gradient 30-55 ms against oneDNN's 72-100 each,
+weight gradient 61-82 ms against 90-130 (the ranges: the host's speed over an evening); in the network
+(`benchmarks/bench_roofline.py --layers`) conv2 went from 73 + 173 to 42 + 97 ms. At the paper's 2x94x300
+(conv2 on 47x150) the FFT weight gradient lost (449 ms against 366: its spectra, 66 MB, leave the
+caches), so it runs only up to `FFT_WEIGHT_GRAD_POINTS` grid points and oneDNN takes the rest.
 
 Results equal oneDNN's convolution to float32 rounding (relative differences about 1e-6 in the
 output and input gradient, 1e-5 in the weight gradient), not bit for bit; they are the same bits on
