@@ -1,5 +1,6 @@
 """The layout shows the flow: imports run from higher layers to lower ones only (docs/architecture.md),
-no stage imports another stage, and the library never imports the stages or the CLI."""
+no stage imports another stage, and the library never imports the stages, the CLI or the configuration
+(`pipeline.config` reads params.yaml for the stages, which pass values in: its place is the top)."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 # pipeline's modules and subpackages, lowest first: a module may import only its own layer and below.
-LAYERS = ("errors", "io", "geometry", "imaging", "flowcolor", "schedule", "versions", "config", "experiments",
-          "datasets", "frames", "variants", "flow", "flowstore", "models", "vo", "references", "evaluation")
+LAYERS = ("errors", "io", "geometry", "imaging", "flowcolor", "schedule", "versions", "experiments",
+          "datasets", "frames", "variants", "flow", "flowstore", "models", "vo", "references", "evaluation", "config")
 
 
 def imports(path: Path) -> set[str]:
@@ -40,6 +41,7 @@ def test_library_imports_run_downwards(path):
     own = layer(".".join(parts))
     for module in imports(path):
         assert not module.startswith(("stages", "lsvo_cli")), f"{path.name} imports {module}"
+        assert module != "pipeline.config" or parts[1] == "config", f"{path.relative_to(ROOT)} imports {module}"
         if module.startswith("pipeline."):
             assert layer(module) <= own, f"{path.relative_to(ROOT)} ({LAYERS[own]}) imports {module}"
 
