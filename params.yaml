@@ -149,7 +149,7 @@ train:
     beta: {quick: 1000, paper: 20}
     pose_loss: paper
 
-baseline:                 # the geometric monocular VO reference (pipeline.evaluation.baselines)
+baseline:                 # the geometric monocular VO reference (pipeline.references.geometric)
   camera_height: 1.65     # metres above the road: the ground-plane scale's prior
   scale: ground           # ground | gt (diagnosis)
   vo:

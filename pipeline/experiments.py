@@ -149,9 +149,6 @@ def flow_store(dataset: str, method: str, variant: str) -> Path:
     return DATA / "flow" / dataset / method / f"{variant}.zarr"
 
 
-FLOWNET_DIR = DATA / "models" / "flownet"
-
-
 def model_dir(dataset: str, run: Run) -> Path:
     """model.pt and log.csv of one run trained on `dataset`."""
     return DATA / "models" / dataset / run.name
