@@ -54,10 +54,12 @@ def machine() -> dict:
     """CPU model, ISA flags, core count and library versions."""
     import torch
 
+    from pipeline.vo.device import cpu_flags
+
     info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
     model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")),
                  platform.processor())
-    flags = set(next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), []))
+    flags = cpu_flags()
     return {"cpu": model, "isa": [f for f in ISA_FLAGS if f in flags], "cpus": os.cpu_count(),
             "torch": torch.__version__, "python": platform.python_version()}
 

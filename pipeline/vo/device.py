@@ -37,12 +37,18 @@ def autocast_dtype(device: torch.device, precision: str = "auto") -> torch.dtype
     return None
 
 
-def cpu_has_native_bf16() -> bool:
-    """Whether this CPU advertises AMX-BF16 or AVX512-BF16 (Linux /proc/cpuinfo; False elsewhere)."""
+def cpu_flags() -> set[str]:
+    """The ISA flags this CPU advertises (Linux /proc/cpuinfo; empty elsewhere)."""
     try:
-        flags = Path("/proc/cpuinfo").read_text().split()
+        info = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return False
+        return set()
+    return {flag for line in info.splitlines() if line.startswith("flags") for flag in line.split(":", 1)[1].split()}
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU advertises AMX-BF16 or AVX512-BF16."""
+    flags = cpu_flags()
     return "amx_bf16" in flags or "avx512_bf16" in flags
 
 
