@@ -1,6 +1,8 @@
 # The paper's pipeline for the active `dataset` (params.yaml). Every stage is a thin `lsvo` command.
-# A stage's deps are its data, its stage module, the library code it runs and requirements.lock (the
-# versions it runs with: a refreshed lock reruns everything). Its params are read from
+# A stage's deps are its data, requirements.lock (the versions it runs with: a refreshed lock reruns
+# everything) and exactly the code it runs: the import closure of its stage module through stages/ and
+# pipeline/, imports inside functions and package __init__ files included (tests/test_dvc_deps.py fails
+# naming the stage and the file when a dep is missing or never run). Its params are read from
 # data/params.resolved.yaml, which the `params` stage writes from params.yaml: every value validated and
 # resolved for the active profile, so that switching `profile` (or editing a value of the other profile)
 # reruns exactly the stages whose resolved settings change. The matrices read build.datasets (every
@@ -12,8 +14,26 @@ stages:
     cmd: lsvo params
     deps:
       - params.yaml
+      - stages/__init__.py
+      - stages/common.py
+      - stages/params.py
+      - pipeline/__init__.py
       - pipeline/config.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flow/__init__.py
+      - pipeline/flow/brox.py
+      - pipeline/flow/classic.py
+      - pipeline/flow/flownet/__init__.py
+      - pipeline/flow/flownet/checkpoints.py
+      - pipeline/flow/flownet/correlation.py
+      - pipeline/flow/flownet/networks.py
+      - pipeline/io.py
     outs:
       - data/params.resolved.yaml:
           cache: false
@@ -24,14 +44,27 @@ stages:
     cmd: lsvo data --dataset ${item.dataset}
     deps:
       - requirements.lock
-      - stages/raw.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/datasets
+      - stages/raw.py
+      - pipeline/__init__.py
       - pipeline/config.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
+      - pipeline/datasets/synthetic/__init__.py
+      - pipeline/datasets/synthetic/dataset.py
+      - pipeline/datasets/synthetic/groundtruth.py
+      - pipeline/datasets/synthetic/motion.py
+      - pipeline/datasets/synthetic/render.py
+      - pipeline/datasets/synthetic/scene.py
+      - pipeline/datasets/synthetic/textures.py
+      - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/geometry.py
       - pipeline/io.py
-      - pipeline/errors.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}.source
@@ -52,15 +85,22 @@ stages:
     deps:
       - requirements.lock
       - data/raw/${item.dataset}
-      - stages/prepare.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/datasets
-      - pipeline/frames.py
-      - pipeline/imaging.py
+      - stages/prepare.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -74,13 +114,23 @@ stages:
     deps:
       - requirements.lock
       - data/frames/${item.dataset}
-      - stages/variants.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/variants.py
+      - stages/variants.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -96,16 +146,23 @@ stages:
       - requirements.lock
       - data/raw/${item.dataset}
       - data/frames/${item.dataset}
+      - stages/__init__.py
       - stages/blur.py
       - stages/common.py
-      - pipeline/datasets
-      - pipeline/variants.py
-      - pipeline/frames.py
-      - pipeline/imaging.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -120,17 +177,22 @@ stages:
     deps:
       - requirements.lock
       - data/raw/${item.world}
-      - stages/flownet.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/flow
-      - pipeline/datasets/synthetic
-      - pipeline/schedule.py
-      - pipeline/imaging.py
-      - pipeline/geometry.py
+      - stages/flownet.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flow/__init__.py
+      - pipeline/flow/brox.py
+      - pipeline/flow/classic.py
+      - pipeline/flow/flownet
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/schedule.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.world}.train
@@ -150,17 +212,34 @@ stages:
     deps:
       - requirements.lock
       - data/variants/${item.dataset}/index.json
-      - stages/flow.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/flow
-      - pipeline/flowstore
-      - pipeline/frames.py
-      - pipeline/variants.py
-      - pipeline/geometry.py
+      - stages/flow.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flow/__init__.py
+      - pipeline/flow/brox.py
+      - pipeline/flow/classic.py
+      - pipeline/flow/flownet/__init__.py
+      - pipeline/flow/flownet/checkpoints.py
+      - pipeline/flow/flownet/correlation.py
+      - pipeline/flow/flownet/networks.py
+      - pipeline/flowstore/__init__.py
+      - pipeline/flowstore/compute.py
+      - pipeline/flowstore/kernels.py
+      - pipeline/flowstore/layout.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -179,17 +258,34 @@ stages:
     deps:
       - requirements.lock
       - data/variants/${item.dataset}/blur
-      - stages/flow.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/flow
-      - pipeline/flowstore
-      - pipeline/frames.py
-      - pipeline/variants.py
-      - pipeline/geometry.py
+      - stages/flow.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flow/__init__.py
+      - pipeline/flow/brox.py
+      - pipeline/flow/classic.py
+      - pipeline/flow/flownet/__init__.py
+      - pipeline/flow/flownet/checkpoints.py
+      - pipeline/flow/flownet/correlation.py
+      - pipeline/flow/flownet/networks.py
+      - pipeline/flowstore/__init__.py
+      - pipeline/flowstore/compute.py
+      - pipeline/flowstore/kernels.py
+      - pipeline/flowstore/layout.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -209,17 +305,34 @@ stages:
       - requirements.lock
       - data/variants/${item.dataset}/index.json
       - data/models/flownet/flownet.pt
-      - stages/flow.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/flow
-      - pipeline/flowstore
-      - pipeline/frames.py
-      - pipeline/variants.py
-      - pipeline/geometry.py
+      - stages/flow.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flow/__init__.py
+      - pipeline/flow/brox.py
+      - pipeline/flow/classic.py
+      - pipeline/flow/flownet/__init__.py
+      - pipeline/flow/flownet/checkpoints.py
+      - pipeline/flow/flownet/correlation.py
+      - pipeline/flow/flownet/networks.py
+      - pipeline/flowstore/__init__.py
+      - pipeline/flowstore/compute.py
+      - pipeline/flowstore/kernels.py
+      - pipeline/flowstore/layout.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -238,17 +351,34 @@ stages:
       - requirements.lock
       - data/variants/${item.dataset}/blur
       - data/models/flownet/flownet.pt
-      - stages/flow.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/flow
-      - pipeline/flowstore
-      - pipeline/frames.py
-      - pipeline/variants.py
-      - pipeline/geometry.py
+      - stages/flow.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flow/__init__.py
+      - pipeline/flow/brox.py
+      - pipeline/flow/classic.py
+      - pipeline/flow/flownet/__init__.py
+      - pipeline/flow/flownet/checkpoints.py
+      - pipeline/flow/flownet/correlation.py
+      - pipeline/flow/flownet/networks.py
+      - pipeline/flowstore/__init__.py
+      - pipeline/flowstore/compute.py
+      - pipeline/flowstore/kernels.py
+      - pipeline/flowstore/layout.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -268,18 +398,38 @@ stages:
     deps:
       - requirements.lock
       - data/flow/${train_dataset}/${item.flow}/d1.zarr
-      - stages/train.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/vo
-      - pipeline/models
-      - pipeline/flowcolor.py
-      - pipeline/schedule.py
-      - pipeline/flowstore
-      - pipeline/geometry.py
+      - stages/train.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flowcolor.py
+      - pipeline/flowstore/__init__.py
+      - pipeline/flowstore/kernels.py
+      - pipeline/flowstore/layout.py
+      - pipeline/flowstore/read.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/models/__init__.py
+      - pipeline/models/fastconv.py
+      - pipeline/models/losses.py
+      - pipeline/models/lsvo.py
+      - pipeline/models/stvo.py
+      - pipeline/schedule.py
+      - pipeline/vo/__init__.py
+      - pipeline/vo/checkpoints.py
+      - pipeline/vo/device.py
+      - pipeline/vo/loader.py
+      - pipeline/vo/train.py
     params:
       - data/params.resolved.yaml:
           - train_dataset
@@ -314,18 +464,38 @@ stages:
       - requirements.lock
       - data/flow/${train_dataset}/${item.flow}/d1.zarr
       - data/flow/${train_dataset}/${item.flow}/d3.zarr
-      - stages/train.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/vo
-      - pipeline/models
-      - pipeline/flowcolor.py
-      - pipeline/schedule.py
-      - pipeline/flowstore
-      - pipeline/geometry.py
+      - stages/train.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flowcolor.py
+      - pipeline/flowstore/__init__.py
+      - pipeline/flowstore/kernels.py
+      - pipeline/flowstore/layout.py
+      - pipeline/flowstore/read.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/models/__init__.py
+      - pipeline/models/fastconv.py
+      - pipeline/models/losses.py
+      - pipeline/models/lsvo.py
+      - pipeline/models/stvo.py
+      - pipeline/schedule.py
+      - pipeline/vo/__init__.py
+      - pipeline/vo/checkpoints.py
+      - pipeline/vo/device.py
+      - pipeline/vo/loader.py
+      - pipeline/vo/train.py
     params:
       - data/params.resolved.yaml:
           - train_dataset
@@ -360,19 +530,36 @@ stages:
       - requirements.lock
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt
       - data/flow/${dataset}/${item.flow}/d1.zarr
-      - stages/predict.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/vo
-      - pipeline/models
-      - pipeline/flowcolor.py
-      - pipeline/flowstore
-      - pipeline/frames.py
-      - pipeline/datasets/kitti.py
-      - pipeline/geometry.py
+      - stages/predict.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flowcolor.py
+      - pipeline/flowstore/__init__.py
+      - pipeline/flowstore/kernels.py
+      - pipeline/flowstore/layout.py
+      - pipeline/flowstore/read.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/models/__init__.py
+      - pipeline/models/fastconv.py
+      - pipeline/models/lsvo.py
+      - pipeline/models/stvo.py
+      - pipeline/vo/__init__.py
+      - pipeline/vo/checkpoints.py
+      - pipeline/vo/device.py
+      - pipeline/vo/loader.py
+      - pipeline/vo/predict.py
     params:
       - data/params.resolved.yaml:
           - dataset
@@ -392,19 +579,36 @@ stages:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt
       - data/flow/${dataset}/${item.flow}/d2.zarr
       - data/flow/${dataset}/${item.flow}/d2blur.zarr
-      - stages/predict.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/vo
-      - pipeline/models
-      - pipeline/flowcolor.py
-      - pipeline/flowstore
-      - pipeline/frames.py
-      - pipeline/datasets/kitti.py
-      - pipeline/geometry.py
+      - stages/predict.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/flowcolor.py
+      - pipeline/flowstore/__init__.py
+      - pipeline/flowstore/kernels.py
+      - pipeline/flowstore/layout.py
+      - pipeline/flowstore/read.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/models/__init__.py
+      - pipeline/models/fastconv.py
+      - pipeline/models/lsvo.py
+      - pipeline/models/stvo.py
+      - pipeline/vo/__init__.py
+      - pipeline/vo/checkpoints.py
+      - pipeline/vo/device.py
+      - pipeline/vo/loader.py
+      - pipeline/vo/predict.py
     params:
       - data/params.resolved.yaml:
           - dataset
@@ -421,17 +625,24 @@ stages:
       - data/frames/${dataset}
       - data/frames/${train_dataset}
       - data/variants/${dataset}/index.json
+      - stages/__init__.py
       - stages/baseline.py
       - stages/common.py
-      - pipeline/references
-      - pipeline/datasets
-      - pipeline/frames.py
-      - pipeline/variants.py
-      - pipeline/geometry.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/experiments.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/references
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - dataset
@@ -452,20 +663,28 @@ stages:
       - data/frames/${dataset}
       - data/variants/${dataset}/index.json
       - data/predictions/${dataset}
-      - stages/evaluate.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/evaluation/kitti_metric.py
-      - pipeline/evaluation/trajectory.py
-      - pipeline/evaluation/odometry_io.py
-      - pipeline/evaluation/ground_truth.py
-      - pipeline/frames.py
-      - pipeline/variants.py
-      - pipeline/datasets/kitti.py
-      - pipeline/geometry.py
+      - stages/evaluate.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/evaluation/__init__.py
+      - pipeline/evaluation/ground_truth.py
+      - pipeline/evaluation/kitti_metric.py
+      - pipeline/evaluation/odometry_io.py
+      - pipeline/evaluation/trajectory.py
+      - pipeline/experiments.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - dataset
@@ -487,18 +706,31 @@ stages:
       - data/evaluation/${dataset}
       - data/predictions/${dataset}
       - data/models/flownet/flownet.pt
-      - stages/report.py
+      - stages/__init__.py
       - stages/common.py
-      - pipeline/evaluation
-      - pipeline/versions.py
-      - pipeline/frames.py
-      - pipeline/variants.py
-      - pipeline/datasets/kitti.py
-      - pipeline/geometry.py
+      - stages/report.py
+      - pipeline/__init__.py
       - pipeline/config.py
-      - pipeline/experiments.py
-      - pipeline/io.py
+      - pipeline/datasets/__init__.py
+      - pipeline/datasets/download.py
+      - pipeline/datasets/kitti.py
+      - pipeline/datasets/malaga.py
+      - pipeline/datasets/sequence.py
       - pipeline/errors.py
+      - pipeline/evaluation/__init__.py
+      - pipeline/evaluation/aggregate.py
+      - pipeline/evaluation/ground_truth.py
+      - pipeline/evaluation/odometry_io.py
+      - pipeline/evaluation/plots.py
+      - pipeline/evaluation/report.py
+      - pipeline/evaluation/trajectory.py
+      - pipeline/experiments.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
+      - pipeline/io.py
+      - pipeline/variants.py
+      - pipeline/versions.py
     params:
       - data/params.resolved.yaml:
           - profile

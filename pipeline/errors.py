@@ -11,7 +11,12 @@ import errno
 
 
 class InputError(ValueError):
-    """Bad input data or arguments: missing files, wrong sizes, corrupt content."""
+    """Bad input data or arguments: missing files, wrong sizes, corrupt content. The message is kept on
+    one line (runs of whitespace, newlines included, become one space), whatever a wrapped library's
+    explanation pasted into it."""
+
+    def __init__(self, message: str):
+        super().__init__(" ".join(str(message).split()))
 
 
 def disk_full(error: BaseException | None) -> OSError | None:

@@ -16,6 +16,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import TypeVar
 
+from pipeline.errors import InputError
+
 T = TypeVar("T")
 R = TypeVar("R")
 
@@ -92,6 +94,26 @@ def save_torch(path: str | os.PathLike, obj: object) -> None:
 
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         torch.save(obj, handle)
+
+
+def load_torch(path: str | os.PathLike, map_location: object = "cpu") -> object:
+    """torch.load of plain tensors and containers only (`weights_only=True`: a checkpoint cannot run
+    code); InputError naming the file for a missing file, a file of pickled Python objects (with the
+    first class torch refused) or one torch cannot read at all."""
+    import pickle
+
+    import torch
+
+    if not Path(path).is_file():
+        raise InputError(f"{path}: checkpoint not found")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as error:
+        refused = next((line.split("Unsupported global:", 1)[1].strip() for line in str(error).splitlines()
+                        if "Unsupported global:" in line), "pickled Python objects")
+        raise InputError(f"{path}: not plain weights: it holds Python objects a safe load refuses ({refused})") from None
+    except Exception as error:  # noqa: BLE001 - torch raises many types for foreign files
+        raise InputError(f"{path}: not a readable PyTorch file ({type(error).__name__})") from None
 
 
 def map_per_core(function: Callable[[T], R], items: Sequence[T]) -> list[R]:

@@ -8,7 +8,6 @@ the report shows "fail", as the paper's tables do.
 from __future__ import annotations
 
 import dataclasses
-import json
 from functools import partial
 
 import numpy as np
@@ -21,6 +20,7 @@ from pipeline.geometry import pair_targets
 from pipeline.io import atomic_path, map_per_core
 from pipeline.references.geometric import VoOptions, run_variant
 from pipeline.references.groundplane import GroundOptions
+from pipeline.references.status import STATUS_NAME, RunStatus, write_status
 from pipeline.references.trivial import constant_velocity, zero_motion
 from pipeline.variants import blur_radius, gaussian_blur, read_index, select, subsample
 from stages.common import log, open_sequences, progress_bar
@@ -51,7 +51,7 @@ def run(params: Params) -> None:
     with atomic_path(experiments.references_dir(spec.name)) as out, \
             progress_bar(len(sequences) * len(experiments.TEST_VARIANTS), "geometric VO") as advance:
 
-        def references(name: str, variant: str) -> dict:
+        def references(name: str, variant: str) -> RunStatus:
             """Write the three references of one test group; returns its geometric run's status."""
             entry = index[f"{name}_{variant.removesuffix('blur')}"]
             with FrameStore(experiments.frame_store(spec.name, name)) as store:
@@ -71,9 +71,9 @@ def run(params: Params) -> None:
             log.info("geometric VO %s: %s", group, f"fail ({result.reason})" if result.failed else "ok")
             advance()
             stats = {k: v for k, v in result.stats.items() if k not in WALL_TIME_STATS}
-            return {"failed": result.failed, "reason": result.reason, "stats": stats}
+            return RunStatus(result.failed, result.reason, stats)
 
         # One run per core: OpenCV's tracking and RANSAC release the GIL (28 -> 21.5 s for 9 runs on 2 cores).
         groups = [(name, variant) for name in sequences for variant in experiments.TEST_VARIANTS]
         status = dict(zip((f"{n}_{v}" for n, v in groups), map_per_core(lambda group: references(*group), groups)))
-        (out / "status.json").write_text(json.dumps(status, indent=1, default=lambda o: np.asarray(o).tolist()) + "\n")
+        write_status(out / STATUS_NAME, status)

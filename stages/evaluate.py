@@ -2,12 +2,11 @@
 
 Ground truth is the frame store's poses at the variant's kept frames. Output: one JSON per
 (method, variant), pooled over the test sequences (paths: `pipeline.experiments`); a failed
-geometric run gets {"failed": true, "reason": ...} instead of numbers.
+geometric run gets a failure record (`odometry_io.EvaluationFailure`) instead of numbers.
 """
 
 from __future__ import annotations
 
-import json
 from functools import partial
 from pathlib import Path
 
@@ -15,16 +14,17 @@ from pipeline import experiments
 from pipeline.config import Params
 from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_truth
 from pipeline.evaluation.kitti_metric import evaluate_sequences
-from pipeline.evaluation.odometry_io import write_evaluation
+from pipeline.evaluation.odometry_io import EvaluationFailure, write_evaluation, write_failure
 from pipeline.frames import FrameStore
 from pipeline.io import atomic_path, map_per_process
+from pipeline.references.status import STATUS_NAME, failed_runs, read_status
 from pipeline.variants import step_of
 from stages.common import log
 
 
 def run(params: Params) -> None:
     spec, train = params.test_data, params.train
-    status = json.loads((experiments.references_dir(spec.name) / "status.json").read_text())
+    status = read_status(experiments.references_dir(spec.name) / STATUS_NAME)
     gt = variant_ground_truth(experiments.variant_index(spec.name), spec.test, experiments.TEST_VARIANTS)
     fps = float(FrameStore(experiments.frame_store(spec.name, spec.test[0])).attrs["fps"]) if spec.test else 10.0
     root = experiments.evaluation_dir(spec.name)
@@ -33,11 +33,10 @@ def run(params: Params) -> None:
         for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds,
                                      params.baseline.scale == "gt"):
             target = out / item.evaluation.relative_to(root)
-            failed = {k: v for k, v in status.items() if k.endswith(f"_{item.variant}") and v["failed"]}
+            failed = failed_runs(status, item.variant)
             if item.predictions.name == "geometric" and failed:
-                reasons = "; ".join(f"{k}: {v['reason']}" for k, v in sorted(failed.items()))
-                with atomic_path(target) as tmp:
-                    tmp.write_text(json.dumps({"failed": True, "reason": reasons}, indent=1) + "\n")
+                reasons = "; ".join(f"{group}: {run.reason}" for group, run in sorted(failed.items()))
+                write_failure(target, EvaluationFailure(reasons))
                 continue
             jobs.append((item.predictions, item.variant, gt[item.variant], target))
         # evo's RPE is Python-bound (a rotation log per pair): one process per core

@@ -9,9 +9,10 @@ from pathlib import Path
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_truth
-from pipeline.evaluation.odometry_io import read_evaluation
+from pipeline.evaluation.odometry_io import EvaluationFailure, read_outcome
 from pipeline.evaluation.report import FAIL, RunResult, build_report
 from pipeline.io import sha256_file
+from pipeline.references.status import STATUS_NAME, read_status
 from pipeline.versions import library_versions
 from stages.common import log
 
@@ -43,13 +44,12 @@ def geometric_priors(params: Params) -> dict:
     """What the geometric VO assumed and how often it could not solve a pair (the pair then keeps the
     previous motion), per test group, from the baseline's status.json."""
     settings = params.baseline
-    status = json.loads((experiments.references_dir(params.test_data.name) / "status.json").read_text())
+    status = read_status(experiments.references_dir(params.test_data.name) / STATUS_NAME)
     scale = ("the ground truth's step length (a diagnosis, not VO)" if settings.scale == "gt" else
              f"the road plane at a camera height of {settings.camera_height} m"
              + (" (the synthetic world's exact height above a flat road: an advantage real roads do not give)"
                 if params.test_data.source == "synthetic" else ""))
-    held = {group: f"{s['stats'].get('failed_pairs', 0)} of {s['stats'].get('pairs', 0)} pairs held at the previous motion"
-            for group, s in sorted(status.items())}
+    held = {group: run.held_pairs() for group, run in sorted(status.items())}
     return {"scale": scale, **held}
 
 
@@ -76,10 +76,11 @@ def run(params: Params) -> None:
     results = []
     for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds,
                                      params.baseline.scale == "gt"):
-        if json.loads(item.evaluation.read_text()).get("failed"):
+        outcome = read_outcome(item.evaluation)
+        if isinstance(outcome, EvaluationFailure):
             results.append(RunResult(item.label, item.variant, FAIL, seed=item.seed))
             continue
-        results.append(RunResult(item.label, item.variant, read_evaluation(item.evaluation),
+        results.append(RunResult(item.label, item.variant, outcome,
                                  read_trajectories(item.predictions, gt[item.variant], item.variant), seed=item.seed))
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
                          f"LS-VO reproduction on {spec.name} ({params.profile} profile)",

@@ -157,3 +157,22 @@ def test_ground_scale_from_projected_pixels():
     scale, count = ground_scale(p0[inside], p1[inside], K, R, t / np.linalg.norm(t), 376, 1.65, GroundOptions(), rng)
     assert scale == pytest.approx(np.linalg.norm(t), rel=1e-6)
     assert count > 50
+
+
+def test_status_file_round_trip_and_failed_runs(tmp_path):
+    """status.json: numpy counts written as plain JSON, read back as records; the failed runs of a variant;
+    a file of another shape is a one-line InputError naming it."""
+    from pipeline.references.status import RunStatus, failed_runs, read_status, write_status
+
+    status = {"08_d1": RunStatus(False, "", {"pairs": np.int64(90), "failed_pairs": 3, "scales": np.ones(2)}),
+              "09_d2": RunStatus(True, "too few inliers (7 < 8)", {"pairs": 45})}
+    write_status(tmp_path / "status.json", status)
+    back = read_status(tmp_path / "status.json")
+    assert back["08_d1"] == RunStatus(False, "", {"pairs": 90, "failed_pairs": 3, "scales": [1.0, 1.0]})
+    assert back["08_d1"].held_pairs() == "3 of 90 pairs held at the previous motion"
+    assert failed_runs(back, "d2") == {"09_d2": back["09_d2"]} and failed_runs(back, "d1") == {}
+    (tmp_path / "other.json").write_text('{"08_d1": {"ok": true}}')
+    with pytest.raises(InputError, match=r"other.json: not a baseline status file \(KeyError"):
+        read_status(tmp_path / "other.json")
+    with pytest.raises(InputError, match="missing.json: baseline status not found"):
+        read_status(tmp_path / "missing.json")

@@ -38,6 +38,24 @@ def test_bad_input_is_one_line_error(tmp_path):
     assert result.output.strip().splitlines() == [f"error: {tmp_path / 'missing.yaml'}: params file not found (run from the project root)"]
 
 
+class Pickled:
+    """A Python object a safe (weights-only) load refuses."""
+
+
+def test_flownet_import_of_pickled_objects_is_one_line(tmp_path):
+    """torch's refusal of a file that is not plain weights is a paragraph; the error stays one line naming
+    the file and the refused class, and nothing is written."""
+    import torch
+
+    path, out = tmp_path / "flownets.pth.tar", tmp_path / "flownet.pt"
+    torch.save({"state_dict": {}, "extra": Pickled()}, path)
+    result = runner.invoke(app, ["flownet", "import", str(path), "--source", "clement", "--out", str(out)])
+    assert result.exit_code == 1
+    [line] = result.output.strip().splitlines()
+    assert line.startswith(f"error: {path}: not plain weights") and "Pickled" in line, line
+    assert not out.exists()
+
+
 def test_flow_pair_rejects_corrupt_image(tmp_path):
     bad = tmp_path / "a.png"
     bad.write_bytes(b"not a png")

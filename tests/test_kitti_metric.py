@@ -270,6 +270,21 @@ def test_evaluation_json_round_trip(tmp_path):
         odometry_io.read_evaluation(tmp_path / "bad.json")
 
 
+def test_an_evaluation_or_its_failure_record_is_read_by_one_reader(tmp_path):
+    """read_outcome tells a failure record from an evaluation; the record's bytes are the stage's format;
+    read_evaluation refuses a failure record (it holds no numbers)."""
+    result = km.evaluate_sequences({"00": (planar_curve(), planar_curve())})
+    odometry_io.write_evaluation(tmp_path / "e.json", result)
+    odometry_io.write_failure(tmp_path / "f.json", odometry_io.EvaluationFailure("09_d2: too few inliers"))
+    assert (tmp_path / "f.json").read_text() == '{\n "failed": true,\n "reason": "09_d2: too few inliers"\n}\n'
+    assert odometry_io.read_outcome(tmp_path / "f.json") == odometry_io.EvaluationFailure("09_d2: too few inliers")
+    assert odometry_io.read_outcome(tmp_path / "e.json") == odometry_io.read_evaluation(tmp_path / "e.json")
+    with pytest.raises(InputError, match="f.json: not a KITTI evaluation"):
+        odometry_io.read_evaluation(tmp_path / "f.json")
+    with pytest.raises(InputError, match="missing.json: evaluation file not found"):
+        odometry_io.read_outcome(tmp_path / "missing.json")
+
+
 # ---- trivial references ------------------------------------------------------------------------
 
 

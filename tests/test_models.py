@@ -139,6 +139,26 @@ def test_lsvo_trains_channels_last():
     torch.testing.assert_close(results[0], results[1], rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("layout", [torch.contiguous_format, torch.channels_last])
+def test_flatten_concat_is_channel_first_with_gradients_in_the_input_layout(layout):
+    """The fused features are torch's channel-first flatten whatever the layout, and each input's
+    gradient comes back in that input's memory format (max pooling's backward runs 7x slower when a
+    channels-last input gets a channel-first gradient), with the values of torch's own flatten."""
+    from pipeline.models.lsvo import FlattenConcat
+
+    torch.manual_seed(0)
+    a = torch.randn(3, 4, 5, 6).contiguous(memory_format=layout).requires_grad_()
+    b = torch.randn(3, 7, requires_grad=True)
+    fused = FlattenConcat()(a, b)
+    expected = torch.cat([a.detach().contiguous().flatten(1), b.detach()], dim=1)
+    assert torch.equal(fused, expected)
+    weights = torch.randn_like(fused)
+    grad_a, grad_b = torch.autograd.grad((fused * weights).sum(), (a, b))
+    assert grad_a.is_contiguous(memory_format=layout)
+    assert torch.equal(grad_a, weights[:, :120].reshape(3, 4, 5, 6))
+    assert torch.equal(grad_b, weights[:, 120:])
+
+
 def test_glorot_init_is_seeded():
     torch.manual_seed(3)
     a = build_model("stvo", (40, 56))

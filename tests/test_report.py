@@ -14,7 +14,7 @@ import pytest
 from trajectories import drive
 
 from pipeline.evaluation import kitti_metric as km
-from pipeline.evaluation.report import FAIL, METHODS, RunResult, build_report
+from pipeline.evaluation.report import FAIL, METHODS, ONE_SEED, RunResult, build_report
 
 
 def estimate(poses: np.ndarray, factor: float, heading_noise: float = 0.0) -> np.ndarray:
@@ -197,9 +197,16 @@ def test_report_states_configuration_and_claims(tmp_path):
                                                                         "versions": {"torch": "2.13.0"}})
     markdown = paths["report.md"].read_text()
     assert "- profile: quick" in markdown and "- versions.torch: 2.13.0" in markdown
-    assert "d1: LS-VO (BF) vs ST-VO (BF): cannot rank, fewer than 2 seeds" in markdown
-    metrics = json.loads(paths["metrics.json"].read_text())
+    # the answer first: headline table, then the verdicts (one sentence for one seed), configuration last
+    assert markdown.count("cannot rank") == 0 and markdown.count(ONE_SEED) == 1
+    assert markdown.index("## KITTI error, pooled") < markdown.index(ONE_SEED) < markdown.index("## Configuration")
+    html = paths["report.html"].read_text()
+    assert html.index("<caption>KITTI error, pooled") < html.index(ONE_SEED) < html.index("<details>") \
+        < html.index("<li>profile: quick</li>")
+    metrics = json.loads(paths["metrics.json"].read_text())  # every claim kept, ranked or not
     assert metrics["configuration"]["seeds"] == [0] and len(metrics["claims"]) == 3
+    assert metrics["claims"][0] == ("d1: LS-VO (BF) vs ST-VO (BF): cannot rank, fewer than 2 seeds "
+                                    "(t 1.00 % over 1 seed vs 5.00 % over 1 seed)")
 
 
 def test_training_curves(tmp_path):

@@ -323,7 +323,7 @@ def test_predict_bad_input(store, checkpoint, tmp_path):
         predict_trajectory(checkpoint, store, "00_d1", arch="stvo")
     text = tmp_path / "notes.txt"
     text.write_text("not a checkpoint\n")
-    with pytest.raises(InputError, match="not a readable torch checkpoint"):
+    with pytest.raises(InputError, match="not a readable PyTorch file"):
         Predictor.load(text)
     torch.save({"weights": torch.zeros(3)}, tmp_path / "plain.pt")
     with pytest.raises(InputError, match="not an LS-VO training checkpoint"):

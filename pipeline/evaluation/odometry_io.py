@@ -13,6 +13,7 @@ from __future__ import annotations
 import glob
 import json
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -145,15 +146,44 @@ def write_evaluation(path: Path, evaluation: dict) -> None:
         tmp.write_text(json.dumps(evaluation, indent=2) + "\n")
 
 
+@dataclass(frozen=True)
+class EvaluationFailure:
+    """What the evaluation of a method that wrote no trajectory holds (the geometric VO lost track on
+    some test group): why, per group. The tables show it as "fail", as the paper's do."""
+
+    reason: str
+
+
+def write_failure(path: Path, failure: EvaluationFailure) -> None:
+    """Write a failure record, {"failed": true, "reason": ...}, in place of an evaluation, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps({"failed": True, "reason": failure.reason}, indent=1) + "\n")
+
+
+def read_outcome(path: Path) -> dict | EvaluationFailure:
+    """An evaluation (as `read_evaluation`) or the failure record written in its place."""
+    record = _read_json(path)
+    if isinstance(record, dict) and record.get("failed") is True:
+        return EvaluationFailure(str(record.get("reason", "")))
+    return _checked_evaluation(path, record)
+
+
 def read_evaluation(path: Path) -> dict:
     """Read an evaluation JSON written by write_evaluation; InputError if missing or malformed."""
+    return _checked_evaluation(path, _read_json(path))
+
+
+def _read_json(path: Path) -> object:
     path = Path(path)
     try:
-        evaluation = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except FileNotFoundError:
         raise InputError(f"{path}: evaluation file not found") from None
     except json.JSONDecodeError as error:
         raise InputError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
+
+
+def _checked_evaluation(path: Path, evaluation: object) -> dict:
     if not isinstance(evaluation, dict) or "t_err_pct" not in evaluation or "sequences" not in evaluation:
         raise InputError(f"{path}: not a KITTI evaluation (no t_err_pct/sequences)")
     return evaluation

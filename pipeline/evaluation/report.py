@@ -231,10 +231,33 @@ def compare(a: Cell, b: Cell, a_reference: bool = False, b_reference: bool = Fal
     return "within the spread of"
 
 
-def _comparisons(grid: _Grid) -> list[str]:
-    """The paper's claims, one line per variant and pair: LS-VO against ST-VO for each flow, and each
-    learned method against each trivial reference (zero motion, constant velocity)."""
-    lines = []
+@dataclass(frozen=True)
+class Claim:
+    """One of the paper's claims checked on one variant: method `a` against `b` by RULE."""
+
+    variant: str
+    a: str
+    b: str
+    verdict: str  # `compare`'s: ahead of, behind, within the spread of, cannot rank
+    numbers: str  # both cells' t, e.g. "7.10 ± 0.40 % over 3 seeds vs 9.00 % over 1 seed"
+
+    @property
+    def ranked(self) -> bool:
+        return self.verdict != "cannot rank"
+
+    def text(self) -> str:
+        return (f"{self.variant}: {self.a} {self.verdict} {self.b} (t {self.numbers})" if self.ranked
+                else f"{self.variant}: {self.a} vs {self.b}: cannot rank, fewer than 2 seeds (t {self.numbers})")
+
+
+ONE_SEED = ("No claim can be ranked: the cells hold one training seed each, and the rule needs at least 2 "
+            "(the study profile trains 3: make study). The numbers are in the table above.")
+
+
+def _claims(grid: _Grid) -> list[Claim]:
+    """The paper's claims per variant: LS-VO against ST-VO for each flow, and each learned method against
+    each trivial reference (zero motion, constant velocity)."""
+    claims = []
     learned = [m for m in grid.methods if m not in (*TRIVIAL_LABELS, "geometric")]
     for variant in grid.variants:
         pairs = [(m, m.replace("LS-VO", "ST-VO")) for m in learned
@@ -244,11 +267,16 @@ def _comparisons(grid: _Grid) -> list[str]:
             cells = (grid.cell(variant, a), grid.cell(variant, b))
             if any(c is None for c in cells):
                 continue
-            verdict = compare(*cells, b_reference=b in TRIVIAL_LABELS)
-            numbers = " vs ".join(_t_text(c) for c in cells)
-            lines.append(f"{variant}: {a} {verdict} {b} (t {numbers})" if verdict != "cannot rank"
-                         else f"{variant}: {a} vs {b}: cannot rank, fewer than 2 seeds (t {numbers})")
-    return lines
+            claims.append(Claim(variant, a, b, compare(*cells, b_reference=b in TRIVIAL_LABELS),
+                                " vs ".join(_t_text(c) for c in cells)))
+    return claims
+
+
+def _verdicts(claims: Sequence[Claim]) -> list[str]:
+    """What the pages say of the claims: each one, or one sentence when none can be ranked."""
+    if claims and not any(claim.ranked for claim in claims):
+        return [ONE_SEED]
+    return [claim.text() for claim in claims]
 
 
 def _t_text(cell: Cell) -> str:
@@ -276,16 +304,18 @@ def _config_lines(configuration: Mapping) -> list[str]:
     return lines
 
 
-def _markdown(title: str, dataset: str, tables: list[Table], configuration: Mapping, comparisons: list[str]) -> str:
+def _markdown(title: str, dataset: str, tables: list[Table], configuration: Mapping, verdicts: list[str]) -> str:
+    """The headline table, the verdicts, the other tables, then the configuration."""
     lines = [f"# {title}", "", f"Dataset: {dataset}. {NOTE}", ""]
-    if configuration:
-        lines += ["## Configuration", "", *(f"- {line}" for line in _config_lines(configuration)), ""]
-    for caption, header, rows in tables:
+    for index, (caption, header, rows) in enumerate(tables):
         lines += [f"## {caption}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for row in rows:
             lines.append("| " + " | ".join("".join(f"**{t}**" if b else t for t, b in cell) for cell in row) + " |")
         lines.append("")
-    lines += ["## The paper's claims", "", RULE, "", *(f"- {line}" for line in comparisons), ""]
+        if index == 0:
+            lines += ["## The paper's claims", "", RULE, "", *(f"- {line}" for line in verdicts), ""]
+    if configuration:
+        lines += ["## Configuration", "", *(f"- {line}" for line in _config_lines(configuration)), ""]
     return "\n".join(lines)
 
 
@@ -301,6 +331,7 @@ td.fail { color: #b00; } td.missing { color: #999; }
 figure { margin: 0.5em 0 1.5em; } figure img { max-width: 100%; border: 1px solid #eee; }
 .trajectories { display: flex; flex-wrap: wrap; gap: 1em; } .trajectories figure { width: 48%; }
 p.note { color: #555; font-size: 0.9em; }
+summary { cursor: pointer; } summary h2 { display: inline; }
 """
 
 
@@ -360,14 +391,20 @@ def _loss_figures(histories: Mapping[str, Mapping[str, Sequence[Mapping]]]) -> s
 
 
 def _html(title: str, dataset: str, tables: list[Table], figures: str, configuration: Mapping,
-          comparisons: list[str]) -> str:
-    config = _html_list("Configuration", _config_lines(configuration)) if configuration else ""
-    body = "".join(_html_table(*table) for table in tables) + _html_list("The paper's claims", comparisons, RULE)
+          verdicts: list[str]) -> str:
+    """The answer first (headline table and verdicts), then the other tables and the figures, then the
+    configuration, collapsed."""
+    headline, *others = [_html_table(*table) for table in tables] or [""]
+    claims = _html_list("The paper's claims", verdicts, RULE)
+    config = ""
+    if configuration:
+        entries = "".join(f"<li>{html.escape(line)}</li>\n" for line in _config_lines(configuration))
+        config = f"<details>\n<summary><h2>Configuration</h2></summary>\n<ul>\n{entries}</ul>\n</details>\n"
     return (
         f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>\n'
         f"<style>{_CSS}</style></head><body>\n<h1>{html.escape(title)}</h1>\n"
-        f'<p class="note">Dataset: {html.escape(dataset)}. {html.escape(NOTE)}</p>\n{config}{body}{figures}'
-        "</body></html>\n"
+        f'<p class="note">Dataset: {html.escape(dataset)}. {html.escape(NOTE)}</p>\n'
+        f"{headline}{claims}{''.join(others)}{figures}{config}</body></html>\n"
     )
 
 
@@ -411,21 +448,22 @@ def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, titl
                  histories: Mapping[str, Mapping[str, Sequence[Mapping]]] | None = None) -> dict[str, Path]:
     """Write report.html, report.md, metrics.json and the two CSVs into out_dir; return their paths.
 
-    configuration: what produced the results (profile, seeds, epochs, versions, ...), shown first in
-    both pages and kept in metrics.json under "configuration", beside "claims" (`_comparisons`).
+    configuration: what produced the results (profile, seeds, epochs, versions, ...), shown last in
+    both pages (collapsed in the HTML) and kept in metrics.json under "configuration", beside "claims"
+    (`_claims`: every claim, ranked or not; the pages say "cannot rank" once when none can be).
     histories: {training set: {'LS-VO (BF) s0': per-epoch loss rows}}, drawn as training and validation curves.
     """
     grid = _grid(results)
     tables = _tables(grid)
     configuration = dict(configuration or {})
-    comparisons = _comparisons(grid)
+    claims = _claims(grid)
     out_dir = Path(out_dir)
     paths = {name: out_dir / name for name in
              ("report.html", "report.md", "metrics.json", "errors_by_length.csv", "errors_by_speed.csv")}
     figures = _figures(grid) + _loss_figures(histories or {})
-    _write_text(paths["report.html"], _html(title, dataset, tables, figures, configuration, comparisons))
-    _write_text(paths["report.md"], _markdown(title, dataset, tables, configuration, comparisons))
-    metrics = {"configuration": configuration, **_metrics(grid), "claims": comparisons}
+    _write_text(paths["report.html"], _html(title, dataset, tables, figures, configuration, _verdicts(claims)))
+    _write_text(paths["report.md"], _markdown(title, dataset, tables, configuration, _verdicts(claims)))
+    metrics = {"configuration": configuration, **_metrics(grid), "claims": [claim.text() for claim in claims]}
     _write_text(paths["metrics.json"], json.dumps(metrics, indent=2, ensure_ascii=False, default=str) + "\n")
     _write_csv(paths["errors_by_length.csv"], LENGTH_FIELDS, _curve_rows(grid, "per_length", "length_m"))
     _write_csv(paths["errors_by_speed.csv"], SPEED_FIELDS, _curve_rows(grid, "per_speed", "speed_kmh"))

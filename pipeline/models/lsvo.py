@@ -39,11 +39,30 @@ def conv_out(size: int, kernel: int, stride: int = 1, padding: int = 0) -> int:
     return (size + 2 * padding - kernel) // stride + 1
 
 
+class _FlattenKeepingLayout(torch.autograd.Function):
+    """(B, C, H, W) -> (B, C H W) in channel-first order, whose gradient comes back in the input's
+    memory format. Autograd's own flatten of a channels-last tensor returns a channel-first gradient,
+    and max pooling's CPU backward with a channels-last input and a channel-first gradient runs about
+    7x slower (67 against 10 ms for ST-VO's pool1 at 2x94x300, batch 32): a fifth of an ST-VO step."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        ctx.shape = x.shape
+        ctx.layout = (torch.channels_last if x.dim() == 4 and not x.is_contiguous()
+                      and x.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format)
+        return x.flatten(1)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        return grad.reshape(ctx.shape).contiguous(memory_format=ctx.layout)
+
+
 class FlattenConcat(nn.Module):
-    """(B, ...) tensors -> (B, sum of their sizes): the fused features of the estimators."""
+    """(B, ...) tensors -> (B, sum of their sizes), each flattened channel-first: the fused features of
+    the estimators."""
 
     def forward(self, *tensors: torch.Tensor) -> torch.Tensor:
-        return torch.cat([t.flatten(1) for t in tensors], dim=1)
+        return torch.cat([_FlattenKeepingLayout.apply(t) for t in tensors], dim=1)
 
 
 def conv_relu(c_in: int, c_out: int, kernel: int, stride: int = 1, padding: int = 0,

@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from pipeline.errors import InputError
-from pipeline.io import atomic_path, save_torch
+from pipeline.io import atomic_path, load_torch, save_torch
 
 CHECKPOINT_FORMAT = "lsvo-checkpoint/1"
 CHECKPOINT_NAME = "model.pt"
@@ -69,12 +69,7 @@ CHECKPOINT_KEYS = (
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
     """A training checkpoint (weights_only load); InputError for a missing or non-checkpoint file."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: checkpoint not found")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as error:  # noqa: BLE001 - torch raises many types for foreign files
-        raise InputError(f"{path}: not a readable torch checkpoint ({type(error).__name__})") from None
+    state = load_torch(path, map_location)
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise InputError(f"{path}: not an LS-VO training checkpoint (format {CHECKPOINT_FORMAT!r} expected)")
     missing = [key for key in CHECKPOINT_KEYS if key not in state]

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from pipeline.errors import InputError
-from pipeline.io import save_torch, sha256_file
+from pipeline.io import load_torch, save_torch, sha256_file
 
 from .networks import DIV_FLOW, FlowNetBase, Layout, build_flownet
 
@@ -88,12 +88,8 @@ def load_state_dict_strict(model: FlowNetBase, state_dict: dict, path: Path) -> 
 
 
 def read_torch_file(path: Path) -> dict:
-    if not path.is_file():
-        raise InputError(f"{path}: checkpoint not found")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # unpickling errors of many kinds: report them as bad input
-        raise InputError(f"{path}: cannot be read as a PyTorch checkpoint ({type(exc).__name__}: {exc})") from exc
+    """A checkpoint's dict (weights-only load, `pipeline.io.load_torch`); InputError when it is not one."""
+    data = load_torch(path)
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a dict, found {type(data).__name__}")
     return data

@@ -1,0 +1,82 @@
+"""How a drive moves from frame to frame: the figures that tell whether the synthetic world drives like KITTI.
+
+A drive is its camera-to-world poses ``P_k`` (N, 4, 4) at ``fps``. Every figure is read off the motion of
+frame k+1 in camera k, ``M_k = inv(P_k) P_{k+1} = [R | t]``, in camera axes (x right, y down, z forward):
+
+* step ``s = |t|`` (m); a frame is *stopped* when ``s < STOPPED_M``, *moving* otherwise;
+* yaw, about the camera's y axis, positive to the right: ``atan2(R[0, 2], R[2, 2])``;
+  pitch, about x: ``asin(-R[1, 2])``; roll, about z: ``atan2(R[1, 0], R[1, 1])`` (deg);
+* ``yaw_p95_deg``: the 95th percentile of |yaw| over all frames; ``yaw_over_2deg_pct``: frames with |yaw| > 2;
+  ``left_over_1deg_pct`` / ``right_over_1deg_pct``: frames turning left (yaw < -1) / right (yaw > 1);
+* ``stopped_pct``: stopped frames;
+* ``vertical_per_forward``: the median of ``t_y / t_z`` over moving frames, ``-tan`` of the camera's pitch
+  to the direction of travel (negative: pitched down, as KITTI's camera is);
+* ``lateral_per_yaw_m``: the median of ``t_x / yaw`` (m per radian) over moving frames turning more than
+  1 deg, which grows with the camera's distance ahead of the point the vehicle turns about;
+* ``pitch_p95_deg`` / ``roll_p95_deg``: the 95th percentile of |pitch| / |roll| per frame (the shake);
+* ``speed_p5_kmh``, ``speed_p50_kmh``, ``speed_p95_kmh``: percentiles of ``3.6 s fps`` over moving frames;
+* ``distance_km``: the sum of the steps; ``pairs``: N - 1.
+
+Several drives pool their frames (`driving_figures` of a list), as the sequences of a split would.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.geometry import invert
+
+STOPPED_M = 0.05
+FIGURES: tuple[str, ...] = (
+    "yaw_p95_deg", "yaw_over_2deg_pct", "left_over_1deg_pct", "right_over_1deg_pct", "stopped_pct",
+    "vertical_per_forward", "lateral_per_yaw_m", "pitch_p95_deg", "roll_p95_deg",
+    "speed_p5_kmh", "speed_p50_kmh", "speed_p95_kmh", "distance_km", "pairs",
+)
+
+
+def frame_motions(poses: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) camera-to-world poses -> (N - 1, 4, 4) motions of frame k+1 in camera k."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) < 2:
+        raise InputError(f"a drive needs at least 2 poses of shape (4, 4), got an array of shape {poses.shape}")
+    return np.einsum("nij,njk->nik", invert(poses[:-1]), poses[1:])
+
+
+def driving_figures(drives: Sequence[np.ndarray], fps: float = 10.0) -> dict[str, float]:
+    """The module's figures of one or several drives (each (N, 4, 4)), frames pooled."""
+    motions = np.concatenate([frame_motions(poses) for poses in drives])
+    rot, t = motions[:, :3, :3], motions[:, :3, 3]
+    step = np.linalg.norm(t, axis=1)
+    yaw = np.degrees(np.arctan2(rot[:, 0, 2], rot[:, 2, 2]))
+    pitch = np.degrees(np.arcsin(np.clip(-rot[:, 1, 2], -1.0, 1.0)))
+    roll = np.degrees(np.arctan2(rot[:, 1, 0], rot[:, 1, 1]))
+    moving = step >= STOPPED_M
+    forward = moving & (t[:, 2] > 0)
+    turning = moving & (np.abs(yaw) > 1.0)
+    speed = 3.6 * fps * step[moving]
+
+    def median(values: np.ndarray) -> float:
+        return float(np.median(values)) if len(values) else float("nan")
+
+    def percentile(values: np.ndarray, q: float) -> float:
+        return float(np.percentile(values, q)) if len(values) else float("nan")
+
+    return {
+        "yaw_p95_deg": percentile(np.abs(yaw), 95),
+        "yaw_over_2deg_pct": 100 * float(np.mean(np.abs(yaw) > 2.0)),
+        "left_over_1deg_pct": 100 * float(np.mean(yaw < -1.0)),
+        "right_over_1deg_pct": 100 * float(np.mean(yaw > 1.0)),
+        "stopped_pct": 100 * float(np.mean(~moving)),
+        "vertical_per_forward": median(t[forward, 1] / t[forward, 2]),
+        "lateral_per_yaw_m": median(t[turning, 0] / np.radians(yaw[turning])),
+        "pitch_p95_deg": percentile(np.abs(pitch), 95),
+        "roll_p95_deg": percentile(np.abs(roll), 95),
+        "speed_p5_kmh": percentile(speed, 5),
+        "speed_p50_kmh": percentile(speed, 50),
+        "speed_p95_kmh": percentile(speed, 95),
+        "distance_km": float(step.sum()) / 1000,
+        "pairs": float(len(motions)),
+    }
