@@ -10,7 +10,7 @@ export DVC_NO_ANALYTICS := 1
 # processes would compile numpy, zarr, dask, numba, typer... from source again (about 1 s a stage).
 unexport PYTHONDONTWRITEBYTECODE
 
-.PHONY: install lock run study test bench clean
+.PHONY: install lock run study test test-fast bench clean
 
 # requirements.lock pins every dependency of the project and of its dev extra, with hashes (make
 # lock). Torch is not in it (nor triton, nvidia-*, cuda-*: only its CUDA build needs them): pip takes
@@ -66,6 +66,12 @@ study: install
 test: install
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q --durations=25; rc=$$?; if [ $$rc -eq 5 ]; then echo "error: no tests collected" >&2; exit 1; fi; exit $$rc
+
+# The unit tier: everything but the tests marked slow (the end-to-end pipeline runs, the public FlowNet
+# files, the Dask process cluster); under 3 minutes on 2 cores.
+test-fast: install
+	$(PY) -m ruff check .
+	$(PY) -m pytest -q -m "not slow" --durations=25; rc=$$?; if [ $$rc -eq 5 ]; then echo "error: no tests collected" >&2; exit 1; fi; exit $$rc
 
 bench: install
 	$(PY) -m benchmarks.run_all

@@ -684,6 +684,8 @@ stages:
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/references/__init__.py
+      - pipeline/references/status.py
       - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
@@ -729,6 +731,8 @@ stages:
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/references/__init__.py
+      - pipeline/references/status.py
       - pipeline/variants.py
       - pipeline/versions.py
     params:

@@ -67,8 +67,8 @@ datasets:
 
 synth:
   frames: {quick: 200, paper: 400}        # per sequence, unless sequence_frames names it
-  sequence_frames:        # validation 07 503 m; test 08 / 09 / 10: quick 166 / 815 / 356 m (498 segments, every length
-    "07": 400             # 100..800 m; 2,100 frames: the 20-minute budget), study 248 / 979 / 421 m (742 segments)
+  sequence_frames:        # validation 07 745 m (249 segments); test 08 / 09 / 10: quick 250 / 1086 / 469 m (706 segments,
+    "07": 800             # every length 100..800 m; 2,100 frames: the 20-minute budget), study 443 / 1146 / 782 m (1,064)
     "08": {quick: 400, study: 800, paper: 1600}
     "09": {quick: 1200, study: 1300, paper: 1600}
     "10": {quick: 500, study: 800, paper: 1600}

@@ -108,11 +108,11 @@ def load_torch(path: str | os.PathLike, map_location: object = "cpu") -> object:
         raise InputError(f"{path}: checkpoint not found")
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as error:
-        refused = next((line.split("Unsupported global:", 1)[1].strip() for line in str(error).splitlines()
-                        if "Unsupported global:" in line), "pickled Python objects")
-        raise InputError(f"{path}: not plain weights: it holds Python objects a safe load refuses ({refused})") from None
     except Exception as error:  # noqa: BLE001 - torch raises many types for foreign files
+        refused = next((line.split("Unsupported global:", 1)[1].strip() for line in str(error).splitlines()
+                        if isinstance(error, pickle.UnpicklingError) and "Unsupported global:" in line), None)
+        if refused:
+            raise InputError(f"{path}: not plain weights: it holds Python objects a safe load refuses ({refused})") from None
         raise InputError(f"{path}: not a readable PyTorch file ({type(error).__name__})") from None
 
 

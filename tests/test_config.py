@@ -66,7 +66,7 @@ def test_synthetic_test_sequences_hold_the_segments_the_results_need(tmp_path, p
             lengths |= set(segments.length.tolist()) if step == 1 else set()
     assert counts[1] >= 300 and counts[2] >= 150, counts
     assert lengths == set(LENGTHS_M)
-    assert counts == ({1: 498, 2: 498} if profile == "quick" else {1: 742, 2: 741})  # the README's counts
+    assert counts == ({1: 706, 2: 704} if profile == "quick" else {1: 1064, 2: 1060})  # the README's counts
 
 
 def test_project_params_load_for_every_profile_and_dataset(tmp_path):

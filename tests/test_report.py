@@ -198,7 +198,7 @@ def test_report_states_configuration_and_claims(tmp_path):
     markdown = paths["report.md"].read_text()
     assert "- profile: quick" in markdown and "- versions.torch: 2.13.0" in markdown
     # the answer first: headline table, then the verdicts (one sentence for one seed), configuration last
-    assert markdown.count("cannot rank") == 0 and markdown.count(ONE_SEED) == 1
+    assert "fewer than 2 seeds" not in markdown and markdown.count(ONE_SEED) == 1
     assert markdown.index("## KITTI error, pooled") < markdown.index(ONE_SEED) < markdown.index("## Configuration")
     html = paths["report.html"].read_text()
     assert html.index("<caption>KITTI error, pooled") < html.index(ONE_SEED) < html.index("<details>") \
@@ -206,7 +206,7 @@ def test_report_states_configuration_and_claims(tmp_path):
     metrics = json.loads(paths["metrics.json"].read_text())  # every claim kept, ranked or not
     assert metrics["configuration"]["seeds"] == [0] and len(metrics["claims"]) == 3
     assert metrics["claims"][0] == ("d1: LS-VO (BF) vs ST-VO (BF): cannot rank, fewer than 2 seeds "
-                                    "(t 1.00 % over 1 seed vs 5.00 % over 1 seed)")
+                                    "(t 0.97 % over 1 seed vs 4.86 % over 1 seed)")
 
 
 def test_training_curves(tmp_path):

@@ -24,6 +24,7 @@ from pipeline.datasets.synthetic import (
     sequence_trajectory,
 )
 from pipeline.datasets.synthetic.dataset import sequence_rng
+from pipeline.datasets.synthetic.motion import CAMERA_AHEAD
 from pipeline.geometry import invert
 
 W, H, N = 160, 48, 12
@@ -79,7 +80,7 @@ def test_warping_by_gt_flow_reproduces_frames(tiny):
         for i in range(0, N - step, 2):
             j = i + step
             flow, valid = gt_flow(depth[i], seq.poses[i], seq.poses[j], K, depth[j])
-            assert valid.mean() > 0.5
+            assert valid.mean() > 0.4  # sky, occlusions and, in turns of up to 4 deg a frame, pixels leaving the view
             errors.append(float(_warp_errors(images[i], images[j], flow, valid).mean()))
             moved.append(np.abs(flow[:, valid]).mean())
         assert np.mean(errors) < 4.0, (step, errors)
@@ -137,32 +138,46 @@ def test_projected_poles_land_where_rendered():
 
 
 def test_ground_depth_matches_camera_height(tiny):
+    """Depth of the road just ahead lands on the road plane y = 1.65 of the road's frame, which the pose
+    file (first camera = identity, KITTI's convention) reaches through the first camera's road pose."""
     seq = open_sequence(tiny, "00")
     depth = load_depth(tiny, "00")
     K = seq.camera[:, :3]
+    first = sequence_trajectory("00", frames=N).poses[0]
+    np.testing.assert_allclose(seq.poses[0], np.eye(4), atol=1e-12)
     u, v = W // 2, H - 1  # bottom centre: the road just ahead
     for k in range(N):
         z = depth[k, v, u]
-        point = seq.poses[k] @ np.array([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z, 1.0])
+        point = first @ seq.poses[k] @ np.array([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z, 1.0])
         assert point[1] == pytest.approx(CAMERA_HEIGHT, abs=0.01)  # on the road plane y = 1.65
 
 
+def test_the_world_drives_like_kitti():
+    """Every split of the configured world (training, validation, test drives, as `lsvo data` renders them)
+    meets every KITTI range of benchmarks/world_motion.py: turns both ways as sharp and as often as KITTI's,
+    few stops, the camera pitched down and ahead of the axle, road shake."""
+    from benchmarks.world_motion import TARGETS, meets, world_columns
+
+    columns = world_columns(Path(__file__).resolve().parents[1] / "params.yaml", None)
+    assert len(columns) == 3
+    for split, figures in columns.items():
+        assert all(meets(f, figures[f]) for f in TARGETS), (split, {f: figures[f] for f in TARGETS if not meets(f, figures[f])})
+        assert 10.0 < figures["speed_p5_kmh"] < 18.0 and 28.0 < figures["speed_p50_kmh"] < 42.0 < figures["speed_p95_kmh"]
+
+
 def test_default_set_is_car_like():
-    speeds, yaw_rates = [], []
     for name in DEFAULT_SEQUENCES:
-        poses = sequence_trajectory(name).poses
-        np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
-        speeds.append(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1) * 10 * 3.6)
-        heading = np.unwrap(np.arctan2(poses[:, 0, 2], poses[:, 2, 2]))
-        yaw_rates.append(np.rad2deg(np.abs(np.diff(heading))) * 10)
+        trajectory = sequence_trajectory(name)
+        poses = trajectory.poses
+        speeds = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1) * 10 * 3.6
+        assert speeds.max() <= 62.0  # 60 km/h at the axle; the camera ahead of it swings a little faster in turns
+        assert np.rad2deg(np.abs(trajectory.yaw_rate)).max() <= 40.0 + 1e-9
         assert np.abs(poses[:, 1, 3]).max() < 0.02  # camera stays 1.65 m above the road
-        pitch = np.rad2deg(np.arcsin(np.abs(poses[:, 1, 2])))  # forward axis vs. the road plane
+        pitch = np.rad2deg(np.arcsin(poses[:, 1, 2]))  # forward axis vs. the road plane, + = looking down
         roll = np.rad2deg(np.arcsin(np.abs(poses[:, 1, 0])))  # right axis vs. the road plane
-        assert pitch.max() < 3.0 and roll.max() < 3.0 and pitch.max() > 0.1
-    speeds, yaw_rates = np.concatenate(speeds), np.concatenate(yaw_rates)
-    assert speeds.min() < 1.0 and 55.0 < speeds.max() <= 60.5
-    assert np.mean(speeds > 40) > 0.1 and np.mean(speeds < 20) > 0.1  # the whole range, not just its ends
-    assert 15.0 < yaw_rates.max() <= 20.5
+        assert np.abs(pitch).max() < 4.0 and roll.max() < 3.0 and np.median(pitch) > 0.3
+        # the camera rides CAMERA_AHEAD in front of the rear axle, whose path the road follows
+        np.testing.assert_allclose(poses[0, [0, 2], 3], [0.0, CAMERA_AHEAD], atol=1e-12)
 
 
 def test_deterministic_bytes(tiny, tmp_path):
@@ -230,7 +245,7 @@ def test_driving_pairs_are_exact_and_do_not_depend_on_threads(tiny):
         np.testing.assert_array_equal(a, a1)
         np.testing.assert_array_equal(flow, flow1)
         assert a.shape == b.shape == (24, 80, 3) and flow.shape == (2, 24, 80) and flow.dtype == np.float32
-        assert np.isnan(flow).any() and np.isfinite(flow).mean() > 0.5  # NaN where the GT is unknown
+        assert np.isnan(flow).any() and np.isfinite(flow).mean() > 0.4  # NaN where the GT is unknown
     # Each pair is frames (i, i + 2) of a sequence at 80x24 with the GT flow at that size.
     seq = open_sequence(tiny, "05")
     depth = load_depth(tiny, "05")

@@ -29,6 +29,7 @@ from pipeline.datasets.synthetic.groundtruth import DEPTH_FILE
 from pipeline.datasets.synthetic.motion import Trajectory, generate_trajectory
 from pipeline.datasets.synthetic.render import camera_matrix, render_frame
 from pipeline.datasets.synthetic.scene import build_scene
+from pipeline.geometry import invert
 from pipeline.io import atomic_path, map_per_process
 
 DEFAULT_SEQUENCES = tuple(f"{i:02d}" for i in range(11))
@@ -96,7 +97,9 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
                     raise OSError(f"{folder / 'image_2'}: cannot write frame {k}")
         write_times(folder / "times.txt", np.arange(frames) / FPS)
         write_calib(folder / "calib.txt", calib)
-    write_poses(root / "poses" / f"{name}.txt", trajectory.poses)
+    # KITTI's convention: the file's poses are in the first camera's frame (pose 0 = identity); the
+    # renderer's are in the road's frame (the camera pitched to the road): the same relative motions.
+    write_poses(root / "poses" / f"{name}.txt", invert(trajectory.poses[0]) @ trajectory.poses)
     if progress:
         seconds = time.perf_counter() - start
         print(f"synthetic {name}: {frames} frames {width}x{height} in {seconds:.1f} s "
