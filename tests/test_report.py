@@ -209,6 +209,30 @@ def test_report_states_configuration_and_claims(tmp_path):
                                     "(t 0.97 % over 1 seed vs 4.86 % over 1 seed)")
 
 
+@pytest.mark.parametrize("constant_factor", [1.3, 1.03])
+def test_verdicts_lead_with_the_papers_claims_and_summarise_the_references(tmp_path, constant_factor):
+    """With seeds the pages list each LS-VO against ST-VO claim, then one line for the trivial references
+    when every learned cell is ahead of them, else each exception and a count of the rest; metrics.json
+    keeps every claim."""
+    gt = drive()
+    results = [RunResult(label, "d1", km.evaluate_sequences({"09": (gt, estimate(gt, factor + 0.002 * seed))}), seed=seed)
+               for label, factor in (("LS-VO (BF)", 1.01), ("ST-VO (BF)", 1.05)) for seed in (0, 1, 2)]
+    results += [RunResult("zero motion", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 0.01))})),
+                RunResult("constant velocity", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, constant_factor))}))]
+    paths = build_report(results, tmp_path, "kitti", "t")
+    markdown = paths["report.md"].read_text()
+    claims = markdown.split("## The paper's claims")[1].split("\n## ")[0]
+    lines = [line for line in claims.splitlines() if line.startswith("- ")]
+    assert lines[0] == "- d1: LS-VO (BF) ahead of ST-VO (BF) (t 1.17 ± 0.19 % over 3 seeds vs 5.05 ± 0.19 % over 3 seeds)"
+    if constant_factor == 1.3:
+        assert lines[1:] == ["- Every learned cell is ahead of zero motion and constant velocity by the rule "
+                             "(4 of 4 comparisons; each in metrics.json)."]
+    else:  # constant velocity at 3 % beats ST-VO's 5 %: that comparison is listed, the other three counted
+        assert lines[1].startswith("- d1: ST-VO (BF) behind constant velocity") and len(lines) == 3
+        assert lines[2] == "- The other 3 comparisons with zero motion and constant velocity: ahead by the rule."
+    assert len(json.loads(paths["metrics.json"].read_text())["claims"]) == 5
+
+
 def test_training_curves(tmp_path):
     gt = drive()
     rows = [{"epoch": e, "train_pose": 1.0 / e, "val_pose": 1.2 / e} for e in (1, 2, 3)]

@@ -273,10 +273,19 @@ def _claims(grid: _Grid) -> list[Claim]:
 
 
 def _verdicts(claims: Sequence[Claim]) -> list[str]:
-    """What the pages say of the claims: each one, or one sentence when none can be ranked."""
+    """What the pages say of the claims, a few lines: one sentence when none can be ranked; else each LS-VO
+    against ST-VO claim, then the comparisons with the trivial references in one line when every learned
+    cell is ahead of them (each exception on its own line)."""
     if claims and not any(claim.ranked for claim in claims):
         return [ONE_SEED]
-    return [claim.text() for claim in claims]
+    references = [claim for claim in claims if claim.b in TRIVIAL_LABELS]
+    lines = [claim.text() for claim in claims if claim.b not in TRIVIAL_LABELS]
+    behind = [claim.text() for claim in references if claim.verdict != "ahead of"]
+    if references and not behind:
+        return lines + [f"Every learned cell is ahead of {' and '.join(TRIVIAL_LABELS)} by the rule "
+                        f"({len(references)} of {len(references)} comparisons; each in metrics.json)."]
+    return lines + behind + ([f"The other {len(references) - len(behind)} comparisons with {' and '.join(TRIVIAL_LABELS)}: "
+                              "ahead by the rule."] if len(behind) < len(references) else [])
 
 
 def _t_text(cell: Cell) -> str:
