@@ -86,6 +86,7 @@ def test_flow_pair_on_real_kitti_frames(reference, tmp_path):
     assert np.median(flow[0, 30:80, 200:290]) > 0.3 > -0.3 > np.median(flow[0, 30:80, 10:100])
 
 
+@pytest.mark.slow  # 24 s: a stage run to a full disk
 def test_full_disk_is_one_line_error(tmp_path, monkeypatch):
     """A write that runs out of space, reported as torch.save does (a RuntimeError raised while
     handling the OSError), ends in one line and exit code 1, not a traceback."""

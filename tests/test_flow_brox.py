@@ -251,6 +251,7 @@ def test_compute_flow_dispatches_flownet_lazily(monkeypatch):
     assert flow_pkg.METHODS[-1] == "flownet"
 
 
+@pytest.mark.slow  # 8-18 s: renders a world and runs BF on it
 def test_bf_beats_dis_on_synthetic_ground_truth(tmp_path):
     """End-point error against the exact flow of the synthetic world at the pipeline's 300x94, pairs
     at steps 1-3 of two freshly rendered test sequences: BF (pipeline preset) below DIS medium at
