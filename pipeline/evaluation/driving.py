@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.geometry import invert
+from pipeline.geometry import relative_pose
 
 STOPPED_M = 0.05
 FIGURES: tuple[str, ...] = (
@@ -42,7 +42,7 @@ def frame_motions(poses: np.ndarray) -> np.ndarray:
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) < 2:
         raise InputError(f"a drive needs at least 2 poses of shape (4, 4), got an array of shape {poses.shape}")
-    return np.einsum("nij,njk->nik", invert(poses[:-1]), poses[1:])
+    return relative_pose(poses[:-1], poses[1:])
 
 
 def driving_figures(drives: Sequence[np.ndarray], fps: float = 10.0) -> dict[str, float]:
