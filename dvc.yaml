@@ -9,6 +9,9 @@
 # dataset read: its data, frames, variants and flow stores), build.flownet_pretraining, train.flows,
 # train.archs, train.seeds and flow.methods, as written in params.yaml (`lsvo params` checks them against
 # the active profile); the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py).
+# No output is `persist`: long stages keep their resume points beside their outputs (<name>.resume.*,
+# pipeline.io.resumable_path), so that DVC's run cache restores a configuration that has run before
+# instead of recomputing it (it skips every stage with a persistent output).
 stages:
   params:
     cmd: lsvo params
@@ -27,13 +30,16 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
-      - pipeline/flow/brox.py
-      - pipeline/flow/classic.py
       - pipeline/flow/flownet/__init__.py
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
       - pipeline/flow/flownet/networks.py
+      - pipeline/frames.py
+      - pipeline/geometry.py
+      - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
+      - pipeline/variants.py
     outs:
       - data/params.resolved.yaml:
           cache: false
@@ -63,8 +69,13 @@ stages:
       - pipeline/datasets/synthetic/textures.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
+      - pipeline/frames.py
       - pipeline/geometry.py
+      - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}.source
@@ -75,8 +86,7 @@ stages:
           - datasets.${item.dataset}.frames
           - synth
     outs:
-      - data/raw/${item.dataset}:
-          cache: false
+      - data/raw/${item.dataset}
 
   prepare:
     matrix:
@@ -97,10 +107,13 @@ stages:
       - pipeline/datasets/sequence.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -126,10 +139,12 @@ stages:
       - pipeline/datasets/sequence.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
@@ -158,10 +173,12 @@ stages:
       - pipeline/datasets/sequence.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
@@ -186,22 +203,21 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
-      - pipeline/flow/brox.py
-      - pipeline/flow/classic.py
       - pipeline/flow/flownet
+      - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/schedule.py
+      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.world}.train
           - flownet
           - flow.flownet.checkpoint
     outs:
-      - data/models/flownet/flownet.pt:
-          persist: true
-          cache: false
+      - data/models/flownet/flownet.pt
 
   flow:
     matrix:
@@ -227,6 +243,7 @@ stages:
       - pipeline/flow/__init__.py
       - pipeline/flow/brox.py
       - pipeline/flow/classic.py
+      - pipeline/flow/dispatch.py
       - pipeline/flow/flownet/__init__.py
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
@@ -239,6 +256,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
@@ -247,8 +265,7 @@ stages:
           - flow.dtype
           - flow.${item.method}
     outs:
-      - data/flow/${item.dataset}/${item.method}/${item.variant}.zarr:
-          persist: true
+      - data/flow/${item.dataset}/${item.method}/${item.variant}.zarr
 
   flow_blur:
     matrix:
@@ -273,6 +290,7 @@ stages:
       - pipeline/flow/__init__.py
       - pipeline/flow/brox.py
       - pipeline/flow/classic.py
+      - pipeline/flow/dispatch.py
       - pipeline/flow/flownet/__init__.py
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
@@ -285,6 +303,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
@@ -293,8 +312,7 @@ stages:
           - flow.dtype
           - flow.${item.method}
     outs:
-      - data/flow/${item.dataset}/${item.method}/d2blur.zarr:
-          persist: true
+      - data/flow/${item.dataset}/${item.method}/d2blur.zarr
 
   flow_flownet:
     matrix:
@@ -320,6 +338,7 @@ stages:
       - pipeline/flow/__init__.py
       - pipeline/flow/brox.py
       - pipeline/flow/classic.py
+      - pipeline/flow/dispatch.py
       - pipeline/flow/flownet/__init__.py
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
@@ -332,6 +351,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
@@ -340,8 +360,7 @@ stages:
           - flow.dtype
           - flow.flownet
     outs:
-      - data/flow/${item.dataset}/flownet/${item.variant}.zarr:
-          persist: true
+      - data/flow/${item.dataset}/flownet/${item.variant}.zarr
 
   flow_flownet_blur:
     matrix:
@@ -366,6 +385,7 @@ stages:
       - pipeline/flow/__init__.py
       - pipeline/flow/brox.py
       - pipeline/flow/classic.py
+      - pipeline/flow/dispatch.py
       - pipeline/flow/flownet/__init__.py
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
@@ -378,6 +398,7 @@ stages:
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
@@ -386,8 +407,7 @@ stages:
           - flow.dtype
           - flow.flownet
     outs:
-      - data/flow/${item.dataset}/flownet/d2blur.zarr:
-          persist: true
+      - data/flow/${item.dataset}/flownet/d2blur.zarr
 
   train_d1:
     matrix:
@@ -410,6 +430,7 @@ stages:
       - pipeline/datasets/sequence.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/flowcolor.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/kernels.py
@@ -420,11 +441,13 @@ stages:
       - pipeline/imaging.py
       - pipeline/io.py
       - pipeline/models/__init__.py
+      - pipeline/models/build.py
       - pipeline/models/fastconv.py
       - pipeline/models/losses.py
       - pipeline/models/lsvo.py
       - pipeline/models/stvo.py
       - pipeline/schedule.py
+      - pipeline/variants.py
       - pipeline/vo/__init__.py
       - pipeline/vo/checkpoints.py
       - pipeline/vo/device.py
@@ -445,13 +468,9 @@ stages:
           - train.mirror
           - train.${item.arch}
     outs:
-      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt:
-          persist: true
-          cache: false
+      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt
     plots:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/log.csv:
-          persist: true
-          cache: false
           x: epoch
 
   train_d1d3:
@@ -476,6 +495,7 @@ stages:
       - pipeline/datasets/sequence.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/flowcolor.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/kernels.py
@@ -486,11 +506,13 @@ stages:
       - pipeline/imaging.py
       - pipeline/io.py
       - pipeline/models/__init__.py
+      - pipeline/models/build.py
       - pipeline/models/fastconv.py
       - pipeline/models/losses.py
       - pipeline/models/lsvo.py
       - pipeline/models/stvo.py
       - pipeline/schedule.py
+      - pipeline/variants.py
       - pipeline/vo/__init__.py
       - pipeline/vo/checkpoints.py
       - pipeline/vo/device.py
@@ -511,13 +533,9 @@ stages:
           - train.mirror
           - train.${item.arch}
     outs:
-      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt:
-          persist: true
-          cache: false
+      - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt
     plots:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/log.csv:
-          persist: true
-          cache: false
           x: epoch
 
   predict_d1:
@@ -542,6 +560,7 @@ stages:
       - pipeline/datasets/sequence.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/flowcolor.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/kernels.py
@@ -552,9 +571,11 @@ stages:
       - pipeline/imaging.py
       - pipeline/io.py
       - pipeline/models/__init__.py
+      - pipeline/models/build.py
       - pipeline/models/fastconv.py
       - pipeline/models/lsvo.py
       - pipeline/models/stvo.py
+      - pipeline/variants.py
       - pipeline/vo/__init__.py
       - pipeline/vo/checkpoints.py
       - pipeline/vo/device.py
@@ -591,6 +612,7 @@ stages:
       - pipeline/datasets/sequence.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/flowcolor.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/kernels.py
@@ -601,9 +623,11 @@ stages:
       - pipeline/imaging.py
       - pipeline/io.py
       - pipeline/models/__init__.py
+      - pipeline/models/build.py
       - pipeline/models/fastconv.py
       - pipeline/models/lsvo.py
       - pipeline/models/stvo.py
+      - pipeline/variants.py
       - pipeline/vo/__init__.py
       - pipeline/vo/checkpoints.py
       - pipeline/vo/device.py
@@ -637,10 +661,12 @@ stages:
       - pipeline/datasets/sequence.py
       - pipeline/errors.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/references
       - pipeline/variants.py
     params:
@@ -680,10 +706,12 @@ stages:
       - pipeline/evaluation/odometry_io.py
       - pipeline/evaluation/trajectory.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/references/__init__.py
       - pipeline/references/status.py
       - pipeline/variants.py
@@ -727,10 +755,12 @@ stages:
       - pipeline/evaluation/report.py
       - pipeline/evaluation/trajectory.py
       - pipeline/experiments.py
+      - pipeline/flow/__init__.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
       - pipeline/io.py
+      - pipeline/models/__init__.py
       - pipeline/references/__init__.py
       - pipeline/references/status.py
       - pipeline/variants.py

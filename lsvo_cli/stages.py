@@ -8,6 +8,8 @@ from typing import Optional
 import typer
 
 from lsvo_cli.base import PARAMS, app, command, evaluate_app, flow_app, flownet_app, load
+from pipeline.flow import METHODS
+from pipeline.variants import VARIANTS
 
 DATASET = typer.Option(None, "--dataset", help="A dataset of params.yaml (dvc.yaml: each of build.datasets); default: `dataset`.")
 
@@ -62,8 +64,8 @@ def blur_stage(dataset: Optional[str] = DATASET, params: Path = PARAMS) -> None:
 
 @command(flow_app, "compute")
 def flow_compute(
-    method: str = typer.Option(..., help="bf | dis | farneback | flownet"),
-    variant: str = typer.Option(..., help="d1 | d2 | d3 | d2blur"),
+    method: str = typer.Option(..., help=f"A flow method: {' | '.join(METHODS)}."),
+    variant: str = typer.Option(..., help=f"A variant: {' | '.join(VARIANTS)}."),
     dataset: Optional[str] = DATASET,
     params: Path = PARAMS,
     scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (tcp://host:port); default local threads."),

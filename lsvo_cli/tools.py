@@ -10,6 +10,7 @@ import typer
 
 from lsvo_cli.base import app, command, download_app, flow_app, flownet_app, model_app
 from pipeline.errors import InputError
+from pipeline.flow import METHODS
 
 
 @command(app, "synth")
@@ -100,9 +101,9 @@ def flow_pair(
     first: Path = typer.Argument(..., help="First image."),
     second: Path = typer.Argument(..., help="Second image."),
     out: Path = typer.Option(..., help="Output flow: .flo (Middlebury) or .npy (2, H, W)."),
-    method: str = typer.Option("bf", help="bf | dis | farneback | flownet"),
+    method: str = typer.Option("bf", help=f"A flow method: {' | '.join(METHODS)}."),
     size: Optional[str] = typer.Option(None, help="Resize both images to WxH first (e.g. 300x94)."),
-    checkpoint: Optional[Path] = typer.Option(None, help="FlowNet checkpoint (method flownet)."),
+    checkpoint: Optional[Path] = typer.Option(None, help="The weights of a method that needs them (flownet)."),
     color_png: Optional[Path] = typer.Option(None, "--png", help="Also write the colour-wheel picture here."),
 ) -> None:
     """Flow from FIRST to SECOND (pixels, u then v) with any method."""
@@ -122,7 +123,9 @@ def flow_pair(
     if size:
         width, height = parse_pair(size)
         images = [resize(im, width, height) for im in images]
-    kwargs = {"checkpoint": checkpoint} if method == "flownet" else {}
+    if method not in METHODS:
+        raise InputError(f"unknown flow method {method!r}: choose one of {', '.join(METHODS)}")
+    kwargs = {"checkpoint": checkpoint} if METHODS[method].checkpoint else {}
     flow = compute_flow(images[0][None], images[1][None], method=method, **kwargs)[0]
     write_flow(out, flow)
     if color_png:

@@ -19,14 +19,20 @@ from pathlib import Path
 from typing import Any, Literal, Union
 
 from pipeline.errors import InputError
+from pipeline.flow import METHODS
+from pipeline.models import Arch
+from pipeline.variants import VARIANTS
 
 PROFILES = ("quick", "study", "paper")
 Profile = Literal["quick", "study", "paper"]
 FALLBACK = {"study": "quick"}  # a {quick: ..., paper: ...} value without a study entry gives study the quick one
 STUDY_SEEDS = 3  # the study profile's spread rests on at least this many training seeds
-FlowMethod = Literal["bf", "dis", "farneback"]
-TrainedFlow = Literal["bf", "dis", "farneback", "flownet"]
-Arch = Literal["stvo", "lsvo"]
+# Names from the registries: flow.methods lists the methods computed by the `flow` stage (one from weights
+# has stages of its own that depend on its checkpoint), train.flows any method's stores.
+CHECKPOINT_METHODS = tuple(name for name, method in METHODS.items() if method.checkpoint)
+FlowMethod = Literal[tuple(name for name in METHODS if name not in CHECKPOINT_METHODS)]
+TrainedFlow = Literal[tuple(METHODS)]
+FrameVariant = Literal[tuple(name for name, variant in VARIANTS.items() if not variant.blurred)]
 Schedule = Literal["constant", "cosine"]
 
 
@@ -99,8 +105,8 @@ class Synth:
 
 @dataclass(frozen=True)
 class Variants:
-    train: list[Literal["d1", "d2", "d3"]]
-    test: list[Literal["d1", "d2", "d3"]]
+    train: list[FrameVariant]
+    test: list[FrameVariant]
 
 
 @dataclass(frozen=True)
@@ -321,7 +327,7 @@ def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
         name = getattr(params, key)
         if name not in params.datasets:
             raise InputError(f"{path}: {key}: unknown dataset {name!r}{_suggest(name, params.datasets)}")
-    stored = set(params.flow.methods) | {"flownet"}
+    stored = set(params.flow.methods) | set(CHECKPOINT_METHODS)
     for flow in params.train.flows:
         if flow not in stored:
             raise InputError(f"{path}: train.flows: {flow!r} has no flow stores: add it to flow.methods too")

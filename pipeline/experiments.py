@@ -4,12 +4,14 @@ A *run* is one trained network: flow method x architecture x training set x seed
 ``bf-lsvo-d1d3-s0``. Its *method* (``bf-lsvo``) is a column of the report, its *training* decides
 the variants it trains on and the variants it is tested on (the paper's three experiments: train d1
 test d1; train d1 + d3, test d2 and blurred d2). The references (geometric VO, zero motion,
-constant velocity) are tested on every test variant. Flows, architectures and seeds come from
-params.yaml (`train.flows`, `train.archs`, `train.seeds`), which dvc.yaml's matrices read too;
-the trainings are the paper's and fixed here (dvc.yaml has one train and one predict group each).
+constant velocity) are tested on every test variant. Flow methods and architectures are the
+registries' (`pipeline.flow.METHODS`, `pipeline.models.ARCHS`: names and labels); which of them
+train, and the seeds, come from params.yaml (`train.flows`, `train.archs`, `train.seeds`), which
+dvc.yaml's matrices read too; the trainings are the paper's and declared here, once, over the variants of
+`pipeline.variants.VARIANTS` (dvc.yaml has one train and one predict group per training).
 
 Every output path of the pipeline is a function below; stages and the report call them, nothing
-else spells a path under data/. Frame steps of the variants live in `pipeline.variants`.
+else spells a path under data/.
 """
 
 from __future__ import annotations
@@ -21,18 +23,29 @@ from pathlib import Path
 from typing import NamedTuple
 
 from pipeline.errors import InputError
+from pipeline.flow import METHODS
+from pipeline.models import ARCHS
+from pipeline.variants import VARIANTS
 
 DATA = Path("data")
 
-TRAININGS: dict[str, tuple[str, ...]] = {"d1": ("d1",), "d1d3": ("d1", "d3")}   # training -> variants trained on
-TESTS: dict[str, tuple[str, ...]] = {"d1": ("d1",), "d1d3": ("d2", "d2blur")}    # training -> variants tested on
-TEST_VARIANTS = ("d1", "d2", "d2blur")
-REFERENCES = ("geometric", "zero", "constant")
 
-ARCH_LABELS = {"stvo": "ST-VO", "lsvo": "LS-VO"}
-FLOW_LABELS = {"bf": "BF", "flownet": "Flow", "dis": "DIS", "farneback": "Farneback"}
+@dataclass(frozen=True)
+class Training:
+    """One of the paper's trainings: the variants a network trains on and those it is tested on."""
+
+    name: str
+    train: tuple[str, ...]
+    test: tuple[str, ...]
+
+
+TRAININGS: dict[str, Training] = {t.name: t for t in (
+    Training("d1", train=("d1",), test=("d1",)),
+    Training("d1d3", train=("d1", "d3"), test=("d2", "d2blur")),
+)}
+TEST_VARIANTS = tuple(dict.fromkeys(v for t in TRAININGS.values() for v in t.test))  # report rows, in order
+REFERENCES = ("geometric", "zero", "constant")
 REFERENCE_LABELS = {"geometric": "geometric", "zero": "zero motion", "constant": "constant velocity"}
-VARIANT_LABELS = {"d1": "d1", "d2": "d2", "d3": "d3", "d2blur": "d2 + blur"}
 TRIVIAL_LABELS = (REFERENCE_LABELS["zero"], REFERENCE_LABELS["constant"])
 
 # Fixed colours so that a method looks the same in every figure; ground truth is always black.
@@ -76,20 +89,20 @@ class Run:
 
     @property
     def train_variants(self) -> tuple[str, ...]:
-        return TRAININGS[self.training]
+        return TRAININGS[self.training].train
 
     @property
     def test_variants(self) -> tuple[str, ...]:
-        return TESTS[self.training]
+        return TRAININGS[self.training].test
 
 
 def parse_run(name: str) -> Run:
     """'bf-lsvo-d1d3-s0' -> Run('bf', 'lsvo', 'd1d3', 0), validated."""
     parts = name.split("-")
-    if (len(parts) != 4 or parts[1] not in ARCH_LABELS or parts[2] not in TRAININGS
+    if (len(parts) != 4 or parts[1] not in ARCHS or parts[2] not in TRAININGS
             or not parts[3].startswith("s") or not parts[3][1:].isdigit()):
         raise InputError(f"bad run name {name!r}: expected FLOW-ARCH-TRAINING-sSEED with ARCH in "
-                         f"{tuple(ARCH_LABELS)}, TRAINING in {tuple(TRAININGS)}, e.g. bf-lsvo-d1d3-s0")
+                         f"{tuple(ARCHS)}, TRAINING in {tuple(TRAININGS)}, e.g. bf-lsvo-d1d3-s0")
     return Run(parts[0], parts[1], parts[2], int(parts[3][1:]))
 
 
@@ -103,7 +116,7 @@ def method_label(method: str) -> str:
     if method in REFERENCE_LABELS:
         return REFERENCE_LABELS[method]
     flow, arch = method.split("-")
-    return f"{ARCH_LABELS[arch]} ({FLOW_LABELS.get(flow, flow)})"
+    return f"{ARCHS[arch].label} ({METHODS[flow].label if flow in METHODS else flow})"
 
 
 def colour(label: str, index: int = 0) -> str:
@@ -113,7 +126,7 @@ def colour(label: str, index: int = 0) -> str:
 
 def variant_label(variant: str) -> str:
     """'d2blur' -> 'd2 + blur'."""
-    return VARIANT_LABELS.get(variant, variant)
+    return VARIANTS[variant].label if variant in VARIANTS else variant
 
 
 # --- data layout ----------------------------------------------------------------------------------

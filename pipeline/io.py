@@ -1,7 +1,9 @@
-"""Output and process helpers every layer shares: atomic output, per-core and per-process maps, progress bars.
+"""Output and process helpers every layer shares: atomic and resumable output, per-core and per-process maps,
+progress bars.
 
 Atomic output writes to a temporary name beside the target and renames it when complete: a crash
-or Ctrl-C leaves either the previous file or nothing, never a half-written output.
+or Ctrl-C leaves either the previous file or nothing, never a half-written output. Resumable output
+does the same from a work path that survives the crash (``<stem>.resume<suffix>``), to continue from.
 """
 
 from __future__ import annotations
@@ -41,6 +43,29 @@ def atomic_path(final: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         remove_path(tmp)
         raise
+
+
+def resume_path(final: str | os.PathLike) -> Path:
+    """Where unfinished work on `final` is kept between runs: ``model.pt`` -> ``model.resume.pt``."""
+    final = Path(final)
+    return final.with_name(f"{final.stem}.resume{final.suffix}")
+
+
+@contextlib.contextmanager
+def resumable_path(final: str | os.PathLike) -> Iterator[Path]:
+    """Yield `resume_path(final)` to build `final` in; rename it to `final` on success.
+
+    Unlike `atomic_path`, the work path is kept when the body fails or is killed, so that a rerun
+    continues where it stopped: for outputs that DVC deletes before rerunning their stage (a resume
+    point inside the output would be deleted with it) and restores from its cache when their
+    configuration has run before (which it cannot do for a ``persist`` output).
+    """
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    work = resume_path(final)
+    yield work
+    remove_path(final)
+    os.replace(work, final)
 
 
 def remove_path(path: Path) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,17 +23,39 @@ import numpy as np
 from pipeline.errors import InputError
 from pipeline.io import atomic_path
 
-STEPS = {"d1": 1, "d2": 2, "d3": 3}
-BLURRED = {"d2blur": "d2"}
-VARIANTS = tuple(STEPS) + tuple(BLURRED)
+
+@dataclass(frozen=True)
+class Variant:
+    """Every `step`-th frame of a sequence, Gaussian-blurred when `blurred` (the paper's robustness test)."""
+
+    name: str
+    step: int
+    blurred: bool = False
+    label: str = ""
+
+    @property
+    def unblurred(self) -> str:
+        """The variant whose frames this one keeps: 'd2blur' -> 'd2'."""
+        return f"d{self.step}"
 
 
-def step_of(variant: str) -> int:
+VARIANTS: dict[str, Variant] = {v.name: v for v in (
+    Variant("d1", 1, label="d1"), Variant("d2", 2, label="d2"), Variant("d3", 3, label="d3"),
+    Variant("d2blur", 2, blurred=True, label="d2 + blur"),
+)}
+BLURRED = tuple(name for name, variant in VARIANTS.items() if variant.blurred)
+
+
+def variant_record(name: str) -> Variant:
+    """The record of a variant name; InputError for an unknown one."""
+    if name not in VARIANTS:
+        raise InputError(f"unknown variant {name!r} (choose from {', '.join(VARIANTS)})")
+    return VARIANTS[name]
+
+
+def step_of(name: str) -> int:
     """Frame step of a variant name (d1 -> 1, d2blur -> 2)."""
-    base = BLURRED.get(variant, variant)
-    if base not in STEPS:
-        raise InputError(f"unknown variant {variant!r} (choose from {', '.join(VARIANTS)})")
-    return STEPS[base]
+    return variant_record(name).step
 
 
 def subsample(n_frames: int, step: int) -> list[int]:

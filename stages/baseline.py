@@ -22,7 +22,7 @@ from pipeline.references.geometric import VoOptions, run_variant
 from pipeline.references.groundplane import GroundOptions
 from pipeline.references.status import STATUS_NAME, RunStatus, write_status
 from pipeline.references.trivial import constant_velocity, zero_motion
-from pipeline.variants import blur_radius, gaussian_blur, read_index, select, subsample
+from pipeline.variants import VARIANTS, blur_radius, gaussian_blur, read_index, select, subsample
 from stages.common import log, open_sequences, progress_bar
 
 WALL_TIME_STATS = ("seconds", "ms_per_frame")  # left out of status.json so that reruns give identical files
@@ -45,15 +45,16 @@ def run(params: Params) -> None:
     spec, blur, settings = params.test_data, params.blur, params.baseline
     vo = dataclasses.asdict(settings.vo)
     options = VoOptions(**{**vo, "ground": GroundOptions(**vo["ground"])})
-    index = select(read_index(experiments.variant_index(spec.name)), ["d1", "d2"], spec.test)
+    tested = [VARIANTS[name] for name in experiments.TEST_VARIANTS]
+    index = select(read_index(experiments.variant_index(spec.name)), {v.unblurred for v in tested}, spec.test)
     sequences = {s.name: s for s in open_sequences(spec) if s.name in spec.test}
-    means = {step: mean_training_target(params, step) for step in (1, 2)}
+    means = {step: mean_training_target(params, step) for step in sorted({v.step for v in tested})}
     with atomic_path(experiments.references_dir(spec.name)) as out, \
             progress_bar(len(sequences) * len(experiments.TEST_VARIANTS), "geometric VO") as advance:
 
         def references(name: str, variant: str) -> RunStatus:
             """Write the three references of one test group; returns its geometric run's status."""
-            entry = index[f"{name}_{variant.removesuffix('blur')}"]
+            entry = index[f"{name}_{VARIANTS[variant].unblurred}"]
             with FrameStore(experiments.frame_store(spec.name, name)) as store:
                 native_width = int(store.attrs["native_width"])
                 frames = store.frames[entry["frames"]]
@@ -63,7 +64,7 @@ def run(params: Params) -> None:
             write_poses(out / "constant" / f"{group}.txt", constant_velocity(len(frames), means[entry["step"]], first))
             # the geometric VO runs on native frames: the native radius, whichever size the networks' frames were blurred at
             radius = blur_radius(blur.radius, blur.reference_width, native_width)
-            transform = partial(gaussian_blur, radius=radius) if variant == "d2blur" else None
+            transform = partial(gaussian_blur, radius=radius) if VARIANTS[variant].blurred else None
             result = run_variant(sequences[name], frames, transform, scale=settings.scale,
                                  camera_height=settings.camera_height, options=options)
             if not result.failed:

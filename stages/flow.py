@@ -1,10 +1,16 @@
-"""Stage `flow`: dense flow of every group of one variant into data/flow/<dataset>/<method>/<variant>.zarr."""
+"""Stage `flow`: dense flow of every group of one variant into data/flow/<dataset>/<method>/<variant>.zarr.
+
+The store is filled beside the output (`pipeline.io.resumable_path`) and renamed when complete: a killed
+run resumes from the chunks written, and the finished store is an ordinary DVC output that DVC's run
+cache restores when this configuration has run before.
+"""
 
 from __future__ import annotations
 
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.flowstore import compute_store
+from pipeline.io import resumable_path
 from pipeline.variants import BLURRED, read_index, select
 from stages.common import log, quiet
 
@@ -18,11 +24,12 @@ def run(params: Params, dataset: str | None, method: str, variant: str, schedule
     index_file = (experiments.blur_dir(spec.name) / "index.json" if variant in BLURRED
                   else experiments.variant_index(spec.name))
     groups = select(read_index(index_file), [variant])
-    summary = compute_store(
-        str(experiments.flow_store(spec.name, method, variant)), groups, method, settings.method_params(method),
-        chunk_size=settings.chunk, dtype=settings.dtype, scheduler=scheduler or settings.scheduler,
-        progress=not quiet(), size=(spec.height, spec.width),
-    )
+    with resumable_path(experiments.flow_store(spec.name, method, variant)) as work:
+        summary = compute_store(
+            str(work), groups, method, settings.method_params(method), chunk_size=settings.chunk,
+            dtype=settings.dtype, scheduler=scheduler or settings.scheduler, progress=not quiet(),
+            size=(spec.height, spec.width),
+        )
     log.info("flow %s %s: %d groups, %d chunks computed in %.1f s (flow %.1f s, write %.1f s)", method, variant,
              len(summary["groups"]), summary["chunks_computed"], summary["seconds"],
              summary.get("flow_seconds", 0.0), summary.get("write_seconds", 0.0))

@@ -1,6 +1,7 @@
 """dvc.yaml lists exactly the code each stage runs: the code deps of every stage equal the import closure
 of its stage module (imports at module level and inside functions, followed through `pipeline` and
-`stages`, package `__init__`s included, PEP 562 lazy names through their `_HOMES` table), so an edit to
+`stages`, package `__init__`s included, PEP 562 lazy names through their `_HOMES` table, and the homes of
+a registry's records from the module that imports them by name), so an edit to
 any file a stage runs reruns it, and an edit to a file it does not run does not. Computed with `ast`,
 nothing is imported; fast."""
 
@@ -40,6 +41,23 @@ def lazy_homes(package: str) -> dict[str, str]:
     return {}
 
 
+# Modules that import a registry record's home by name (`import_module`): each runs every home of the
+# records of its package's registry (`FlowMethod(name, label, home, ...)`, `Architecture(name, label, home, ...)`).
+RESOLVERS = {"pipeline/flow/dispatch.py": "pipeline.flow", "pipeline/models/build.py": "pipeline.models"}
+RECORDS = ("FlowMethod", "Architecture")
+
+
+@cache
+def registry_homes(package: str) -> set[str]:
+    """The modules named as `home` by the records a package's __init__ registers."""
+    homes = set()
+    for node in ast.walk(ast.parse(module_file(package).read_text())):
+        if isinstance(node, ast.Call) and getattr(node.func, "id", None) in RECORDS:
+            home = next((k.value for k in node.keywords if k.arg == "home"), None) or node.args[2]
+            homes.add(f"{package}.{ast.literal_eval(home)}")
+    return homes
+
+
 def imported_modules(path: Path) -> set[str]:
     """The project modules `path` imports anywhere in its body: `from a.b import c` imports a.b and,
     when c is a submodule (or a lazy name of a.b), that submodule; relative imports resolved against
@@ -58,6 +76,8 @@ def imported_modules(path: Path) -> set[str]:
                     names.add(f"{module}.{alias.name}")
                 elif alias.name in lazy_homes(module):
                     names.add(f"{module}.{lazy_homes(module)[alias.name]}")
+    if str(path.relative_to(ROOT)) in RESOLVERS:
+        names |= registry_homes(RESOLVERS[str(path.relative_to(ROOT))])
     return {name for name in names if module_file(name)}
 
 
@@ -130,3 +150,8 @@ def test_the_closure_follows_function_level_and_lazy_imports():
     assert lazy_homes("pipeline.flowstore")["open_flow_group"] == "read"
     assert "pipeline/flowstore/read.py" in closure("stages.train")
     assert imported_modules(ROOT / "pipeline/flow/flownet/pretrain.py") >= {"pipeline.flow.flownet.checkpoints"}
+    # the registries: their records' homes run where a method or network runs, not where the records are read
+    assert registry_homes("pipeline.flow") == {"pipeline.flow.brox", "pipeline.flow.classic", "pipeline.flow.flownet"}
+    assert registry_homes("pipeline.models") == {"pipeline.models.lsvo", "pipeline.models.stvo"}
+    assert "pipeline/flow/brox.py" in closure("stages.flow") and "pipeline/flow/brox.py" not in closure("stages.raw")
+    assert "pipeline/models/lsvo.py" in closure("stages.train") and "pipeline/models/lsvo.py" not in closure("stages.raw")

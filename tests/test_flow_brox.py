@@ -222,7 +222,7 @@ def test_compute_flow_rejects_bad_input():
         compute_flow(first[0], second[0], "dis")
     with pytest.raises(ValueError, match="bf, dis, farneback, flownet"):
         compute_flow(first, second, "lucas-kanade")
-    assert METHODS == ("bf", "dis", "farneback", "flownet")
+    assert list(METHODS) == ["bf", "dis", "farneback", "flownet"]
 
 
 def test_compute_flow_guards_against_nan(monkeypatch):
@@ -248,7 +248,32 @@ def test_compute_flow_dispatches_flownet_lazily(monkeypatch):
     flow = compute_flow(first, second, "flownet", checkpoint="model.pt", device="cpu")
     assert flow.shape == (1, 2, H, W)
     assert calls == {"checkpoint": "model.pt", "device": "cpu", "shape": (1, H, W, 3)}
-    assert flow_pkg.METHODS[-1] == "flownet"
+    assert flow_pkg.METHODS["flownet"].checkpoint and flow_pkg.METHODS["flownet"].serial
+
+
+def test_a_registered_method_is_computed_and_labelled(monkeypatch):
+    """One record makes a method: compute_flow runs its home's make_flow and the experiment table labels
+    its runs; a name registered twice is refused."""
+    import sys
+    import types
+
+    from pipeline import experiments
+
+    home = types.ModuleType("pipeline.flow.shift")
+    home.make_flow = lambda method, device, params: lambda a, b: np.full((len(a), 2, *a.shape[1:3]), params["u"],
+                                                                         np.float32)
+    monkeypatch.setitem(sys.modules, "pipeline.flow.shift", home)
+    monkeypatch.setattr(flow_pkg, "METHODS", dict(flow_pkg.METHODS))
+    monkeypatch.setattr(experiments, "METHODS", flow_pkg.METHODS)
+    import pipeline.flow.dispatch as dispatch
+
+    monkeypatch.setattr(dispatch, "METHODS", flow_pkg.METHODS)
+    flow_pkg.register(flow_pkg.FlowMethod("shift", "Shift", "shift"))
+    first, second = uint8_pair()
+    assert np.array_equal(compute_flow(first, second, "shift", u=1.5), np.full((1, 2, H, W), 1.5, np.float32))
+    assert experiments.method_label("shift-lsvo") == "LS-VO (Shift)"
+    with pytest.raises(ValueError, match="registered already"):
+        flow_pkg.register(flow_pkg.FlowMethod("shift", "Shift", "shift"))
 
 
 @pytest.mark.slow  # 8-18 s: renders a world and runs BF on it

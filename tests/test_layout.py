@@ -11,8 +11,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 # pipeline's modules and subpackages, lowest first: a module may import only its own layer and below.
-LAYERS = ("errors", "io", "geometry", "imaging", "flowcolor", "schedule", "versions", "experiments",
-          "datasets", "frames", "variants", "flow", "flowstore", "models", "vo", "references", "evaluation", "config")
+LAYERS = ("errors", "io", "geometry", "imaging", "flowcolor", "schedule", "versions", "datasets", "frames",
+          "variants", "flow", "flowstore", "models", "experiments", "vo", "references", "evaluation", "config")
 
 
 def imports(path: Path) -> set[str]:

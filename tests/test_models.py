@@ -15,6 +15,26 @@ def shapes(arch: str, input_hw=(94, 300), channels: int = 2) -> dict[str, list[i
     return {layer["name"]: layer["output_shape"] for layer in summarize(arch, input_hw, channels)["layers"]}
 
 
+def test_the_registry_builds_each_network_and_names_it_once():
+    """`Arch` (the params parser's and type checkers' names) equals the registry's; each record builds its
+    class; only LS-VO reconstructs its input; reading the registry imports no network code."""
+    import subprocess
+    import sys
+    import typing
+
+    from pipeline.models import ARCHS, Arch
+
+    assert typing.get_args(Arch) == tuple(ARCHS)
+    for name, record in ARCHS.items():
+        pose, recon = build_model(name, (47, 150))(torch.zeros(1, 2, 47, 150))
+        assert type(build_model(name, (47, 150))).__name__ == record.network and pose.shape == (1, 6)
+        assert (recon is not None) == record.reconstructs
+    loaded = subprocess.run([sys.executable, "-c", "import sys, pipeline.models, pipeline.flow, pipeline.config; "
+                             "print(sorted(m for m in sys.modules if m.startswith(('torch', 'pipeline.models.', "
+                             "'pipeline.flow.'))))"], capture_output=True, text=True, check=True).stdout
+    assert loaded.strip() == "[]"
+
+
 def test_lsvo_shapes_kitti():
     assert shapes("lsvo") == {
         "conv1": [64, 47, 150], "conv2": [64, 47, 150], "conv3": [64, 12, 38], "conv4": [64, 12, 38],

@@ -59,6 +59,17 @@ def set_param(params: dict, dotted: str, value) -> None:
     params[key] = value
 
 
+FIRST_LOCK = "dvc.lock.first-run"  # the fixture's dvc.lock as its first run wrote it
+
+
+def tiny_params() -> str:
+    """The project's params.yaml with the TINY values."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    for dotted, value in TINY.items():
+        set_param(params, dotted, value)
+    return yaml.safe_dump(params, sort_keys=False)
+
+
 def make_project(target: Path) -> Path:
     """A copy of the project's tracked files (no data, no venv) with the tiny params, as a git repo."""
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True,
@@ -68,10 +79,7 @@ def make_project(target: Path) -> Path:
             continue
         (target / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / name, target / name)
-    params = yaml.safe_load((target / "params.yaml").read_text())
-    for dotted, value in TINY.items():
-        set_param(params, dotted, value)
-    (target / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    (target / "params.yaml").write_text(tiny_params())
     subprocess.run(["git", "init", "-q"], cwd=target, check=True)
     return target
 
@@ -126,6 +134,7 @@ def project(tmp_path_factory, request) -> Iterator[Path]:
     project = make_project(tmp_path_factory.mktemp("pipeline"))
     failed = request.session.testsfailed
     ran = repro(project)
+    shutil.copy2(project / "dvc.lock", project / FIRST_LOCK)
     assert {"data@synthetic", "prepare@synthetic", "variants@synthetic", "blur@synthetic", "flownet_pretrain@synthetic",
             "baseline", "evaluate", "report"} <= set(ran)
     assert len(ran) == 33
@@ -254,6 +263,21 @@ def test_learning_rate_reruns_only_that_network(project):
     assert ran == runs | {"params", "evaluate", "report"}
 
 
+def test_a_configuration_that_has_run_is_restored_not_recomputed(project):
+    """Back to the first run's params after the two changes above (blur radius, LS-VO's learning rate):
+    DVC's run cache restores every stage those reran (flow stores and trained networks included: no
+    output is `persist`), in seconds, and every output equals the first run's."""
+    (project / "params.yaml").write_text(tiny_params())
+    began = time.monotonic()
+    ran = repro(project)
+    seconds = time.monotonic() - began
+    assert ran == []
+    first = yaml.safe_load((project / FIRST_LOCK).read_text())["stages"]
+    assert outputs(project) == {o["path"]: o.get("md5") for stage in first.values() for o in stage.get("outs", [])
+                                if not o["path"].endswith("/log.csv")}
+    assert seconds < 60
+
+
 def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
     """A corrupted frame, a truncated pose file, a store chunk deleted by hand: the stage that reads
     it exits non-zero with one line naming the file, and leaves its previous output untouched."""
@@ -294,11 +318,13 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     other = make_project(tmp_path)
     shutil.copy2(project / "params.yaml", other / "params.yaml")  # the module's project has changed params
     lock = other / "dvc.lock"
-    chunks = other / "data/flow/synthetic/bf/d1.zarr/00_d1/flow/c"
+    store = other / "data/flow/synthetic/bf/d1.zarr"
+    chunks = other / "data/flow/synthetic/bf/d1.resume.zarr/00_d1/flow/c"  # filled beside the output
     epochs = other / "data/models/synthetic/bf-stvo-d1-s0/log.csv"
     with busy_cpus(2, niceness=10):  # niced (CFS weight 110 against 1024): they preempt the run, take ~10 % of it
         kill_repro_when(other, lambda: chunks.is_dir() and any(f.is_file() for f in chunks.rglob("*")))
         assert "flow@synthetic-bf-d1" not in (lock.read_text() if lock.is_file() else "")  # killed inside the stage
+        assert not store.exists()  # nothing half-written at the output's name
         kill_repro_when(other, epochs.is_file)
         assert len(epochs.read_text().splitlines()) == 2  # header and epoch 1 of 2: killed inside epoch 2
         assert "train_d1@bf-stvo-0" not in lock.read_text()

@@ -11,14 +11,14 @@ from pipeline.datasets.kitti import read_poses
 from pipeline.errors import InputError
 from pipeline.frames import FrameStore
 from pipeline.geometry import to_homogeneous
-from pipeline.variants import BLURRED, read_index, select
+from pipeline.variants import VARIANTS, read_index, select
 
 
 def variant_ground_truth(index_file: Path, sequences: Sequence[str],
                          variants: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
     """{variant: {sequence: (N, 4, 4) GT poses at the kept frames}} from a variants index.json;
     a blurred variant (d2blur) keeps its unblurred variant's frames."""
-    unblurred = sorted({BLURRED.get(v, v) for v in variants})
+    unblurred = sorted({VARIANTS[v].unblurred for v in variants})
     gt: dict[str, dict[str, np.ndarray]] = {v: {} for v in variants}
     for entry in select(read_index(index_file), unblurred, sequences).values():
         with FrameStore(entry["frame_store"]) as store:
@@ -26,7 +26,7 @@ def variant_ground_truth(index_file: Path, sequences: Sequence[str],
                 raise InputError(f"{store.path}: no ground-truth poses to evaluate against")
             poses = to_homogeneous(store.poses[entry["frames"]])
         for variant in variants:
-            if BLURRED.get(variant, variant) == entry["variant"]:
+            if VARIANTS[variant].unblurred == entry["variant"]:
                 gt[variant][entry["sequence"]] = poses
     return gt
 

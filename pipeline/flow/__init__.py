@@ -1,101 +1,56 @@
-"""Dense optical flow: one entry point, `compute_flow`, over the methods in `METHODS`.
+"""Dense optical flow: one entry point, `compute_flow`, over the methods registered in `METHODS`.
 
 - ``bf``: Brox et al. 2004 as OpenCV's CUDA BroxOpticalFlow computes it (`brox.py`), torch on CUDA,
   a numba kernel on CPU;
 - ``dis``, ``farneback``: OpenCV's CPU methods (`classic.py`);
 - ``flownet``: FlowNetS/C from a checkpoint (`flownet/`).
 
-Heavy modules (torch, cv2) are imported when a method runs, so listing `METHODS` is cheap.
+Each method is one `FlowMethod` record (name, report label, whether it needs a checkpoint, whether
+its store chunks run one at a time, and its home: the module whose ``make_flow(method, device,
+params)`` makes it); config, the flow store, the experiment table and the CLI read the records, and
+a new method is its module plus one `register` call. This package holds only the records:
+`compute_flow` (`dispatch.py`) is imported on first use, and imports a method's home when the method
+runs, so reading `METHODS` is cheap and a stage that only reads it does not depend on any method's code.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import dataclass
+from importlib import import_module
 
-from pipeline.errors import InputError
-
-METHODS = ("bf", "dis", "farneback", "flownet")
-DEFAULT_BATCH_SIZE = 32
+_HOMES = {"compute_flow": "dispatch", "DEFAULT_BATCH_SIZE": "dispatch", "Pairs": "dispatch"}
 
 
-def to_grey(frames: np.ndarray) -> np.ndarray:
-    """(B, H, W, 3) RGB or (B, H, W) uint8 -> (B, H, W) uint8 grey with OpenCV's luma (cvtColor RGB2GRAY)."""
-    if frames.ndim == 3:
-        return frames
-    import cv2
+@dataclass(frozen=True)
+class FlowMethod:
+    """One flow method of the registry."""
 
-    b, h, w, _ = frames.shape
-    return cv2.cvtColor(np.ascontiguousarray(frames).reshape(b * h, w, 3), cv2.COLOR_RGB2GRAY).reshape(b, h, w)
-
-
-def compute_flow(first: np.ndarray, second: np.ndarray, method: str = "bf", *, device=None,
-                 batch_size: int | None = None, **params) -> np.ndarray:
-    """Flow from each frame of ``first`` to the same index of ``second``.
-
-    first, second: uint8 (B, H, W) grey or (B, H, W, 3) RGB batches of one shape.
-    Returns (B, 2, H, W) float32 flow in pixels, u (right) then v (down).
-    method: one of METHODS. params go to the method:
-      bf: ``preset`` ("pipeline" (default), "opencv" or a BroxParams), ``backend`` ("auto", "torch",
-          "numba") and any BroxParams field as an override (``alpha=0.3``);
-      dis: ``preset`` ("medium" (default), "fast", "ultrafast");
-      farneback: cv2.calcOpticalFlowFarneback's keywords;
-      flownet: ``checkpoint`` (required) and flownet_flow's keywords.
-    device: torch device for bf and flownet (default CUDA if available, else CPU).
-    batch_size: pairs per call of the method (default 32), to bound memory.
-    Raises InputError on bad input or a non-finite result, ValueError on an unknown method.
-    """
-    if method not in METHODS:
-        raise ValueError(f"unknown flow method {method!r}; choose one of {', '.join(METHODS)}")
-    first, second = _check_frames(first, second)
-    size = batch_size or DEFAULT_BATCH_SIZE
-    if size < 1:
-        raise InputError(f"compute_flow: batch_size must be >= 1, got {batch_size}")
-    run = _method(method, device, params)
-    flow = np.concatenate([run(first[i:i + size], second[i:i + size]) for i in range(0, len(first), size)])
-    if not np.isfinite(flow).all():
-        raise InputError(f"compute_flow: method {method!r} produced NaN/inf flow "
-                         f"({int((~np.isfinite(flow)).sum())} values)")
-    return flow.astype(np.float32, copy=False)
+    name: str                 # 'bf': params.yaml's flow.methods / train.flows, store and run names
+    label: str                # 'BF': the report's columns, 'LS-VO (BF)'
+    home: str                 # its module in this package: 'brox' -> pipeline.flow.brox.make_flow
+    checkpoint: bool = False  # computes from weights (a `checkpoint` param): its stores depend on that file
+    serial: bool = False      # its store chunks run one at a time on a local scheduler (see compute_store)
 
 
-def _check_frames(first, second) -> tuple[np.ndarray, np.ndarray]:
-    first, second = np.asarray(first), np.asarray(second)
-    for name, frames in (("first", first), ("second", second)):
-        if frames.dtype != np.uint8:
-            raise InputError(f"compute_flow: {name} frames must be uint8, got {frames.dtype}")
-        if not (frames.ndim == 3 or (frames.ndim == 4 and frames.shape[-1] == 3)):
-            raise InputError(f"compute_flow: {name} frames must be (B,H,W) or (B,H,W,3), got {frames.shape}")
-    if first.shape != second.shape:
-        raise InputError(f"compute_flow: frame batches differ in shape: {first.shape} vs {second.shape}")
-    if first.shape[0] == 0:
-        raise InputError("compute_flow: empty frame batch")
-    return first, second
+METHODS: dict[str, FlowMethod] = {}
 
 
-def _method(method: str, device, params: dict):
-    """A function (first, second) -> (B, 2, H, W) flow for one chunk of uint8 frames."""
-    if method == "bf":
-        import torch
+def register(method: FlowMethod) -> FlowMethod:
+    """Add `method` to `METHODS` (a name registered twice is a programming error)."""
+    if method.name in METHODS:
+        raise ValueError(f"flow method {method.name!r} is registered already")
+    METHODS[method.name] = method
+    return method
 
-        from .brox import brox_flow, brox_params
 
-        settings = brox_params(params.pop("preset", "pipeline"), **{k: v for k, v in params.items() if k != "backend"})
-        backend = params.get("backend", "auto")
-        dev = torch.device(device) if device is not None else torch.device("cuda" if torch.cuda.is_available() else "cpu")
+register(FlowMethod("bf", "BF", "brox"))
+register(FlowMethod("dis", "DIS", "classic"))
+register(FlowMethod("farneback", "Farneback", "classic"))
+# batched inference is parallel already, and two threads at once rounded a few int16 values differently
+register(FlowMethod("flownet", "Flow", "flownet", checkpoint=True, serial=True))
 
-        def run(a, b):
-            grey = [torch.from_numpy(to_grey(x)).to(dev, torch.float32) / 255.0 for x in (a, b)]
-            return brox_flow(*grey, settings, backend=backend).cpu().numpy()
 
-        return run
-    if method == "dis":
-        from .classic import dis_flow
-
-        return lambda a, b: dis_flow(to_grey(a), to_grey(b), **params)
-    if method == "farneback":
-        from .classic import farneback_flow
-
-        return lambda a, b: farneback_flow(to_grey(a), to_grey(b), **params)
-    from .flownet import flownet_flow  # method == "flownet"
-
-    return lambda a, b: flownet_flow(a, b, device=device, **params)
+def __getattr__(name: str):
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"pipeline.flow.{_HOMES[name]}"), name)

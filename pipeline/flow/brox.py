@@ -661,3 +661,20 @@ def _pyramid_flow(first, second, params: BroxParams) -> torch.Tensor:
                                  align_corners=False) / params.scale_factor
             u, v = flow[:, 0].contiguous(), flow[:, 1].contiguous()
     return torch.stack((u, v), 1)
+
+
+def make_flow(method: str, device, params: dict):
+    """The registry's factory (`pipeline.flow.METHODS`): BF of uint8 batches on `device` (default CUDA when
+    present), with ``preset`` and ``backend`` taken from params and the rest as BroxParams overrides."""
+    from pipeline.imaging import to_grey
+
+    params = dict(params)
+    settings = brox_params(params.pop("preset", "pipeline"), **{k: v for k, v in params.items() if k != "backend"})
+    backend = params.get("backend", "auto")
+    dev = torch.device(device) if device is not None else torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+    def run(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        grey = [torch.from_numpy(to_grey(x)).to(dev, torch.float32) / 255.0 for x in (a, b)]
+        return brox_flow(*grey, settings, backend=backend).cpu().numpy()
+
+    return run

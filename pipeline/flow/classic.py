@@ -35,3 +35,12 @@ def farneback_flow(first: np.ndarray, second: np.ndarray, **params) -> np.ndarra
     settings = {**FARNEBACK_DEFAULTS, **params}
     return np.stack([cv2.calcOpticalFlowFarneback(a, b, None, **settings).transpose(2, 0, 1)
                      for a, b in zip(first, second)])
+
+
+def make_flow(method: str, device, params: dict):
+    """The registry's factory (`pipeline.flow.METHODS`): ``dis`` or ``farneback`` of uint8 batches (grey;
+    RGB converted), on the CPU whatever `device` says."""
+    from pipeline.imaging import to_grey
+
+    flow = {"dis": dis_flow, "farneback": farneback_flow}[method]
+    return lambda a, b: flow(to_grey(a), to_grey(b), **params)

@@ -26,6 +26,7 @@ import zarr
 
 import pipeline
 from pipeline.errors import InputError
+from pipeline.flow import METHODS
 from pipeline.flowstore.layout import (
     CODEC,
     DEFAULT_ENCODING,
@@ -86,10 +87,6 @@ class ChunkJob:
     encoding: str
 
 
-SERIAL_METHODS = ("flownet",)
-"""Flow methods whose chunks run one at a time on a local scheduler (see `compute_store`)."""
-
-
 def compute_store(
     store: str,
     variants: dict,
@@ -112,9 +109,9 @@ def compute_store(
     dtype: the encoding, "int16" (fixed point, 0.01 px steps, +-327.67 px) or "float16".
     scheduler: None (local threads), "processes" (a LocalCluster of spawned processes) or the
     address of any Dask cluster ("tcp://host:port"; its workers must reach the store and frame stores).
-    workers: threads or processes of a local scheduler (default: one per core; one for FlowNet,
-    whose batched inference is parallel already, and whose results changed in a few int16 roundings
-    between runs when two threads ran it at once: one worker makes the store reproducible).
+    workers: threads or processes of a local scheduler (default: one per core; one for a method whose
+    record is `serial`, as FlowNet's: its batched inference is parallel already, and its results changed
+    in a few int16 roundings between runs when two threads ran it at once).
     size: the expected (H, W) of all frame stores. Returns a summary of what was computed.
     """
     if dtype not in ENCODINGS:
@@ -147,7 +144,7 @@ def compute_store(
     consolidate(store)
 
     log.info("%s: computing %d chunks of %d groups with %s", store, len(jobs), len(plans), method)
-    if workers is None and method in SERIAL_METHODS:
+    if workers is None and method in METHODS and METHODS[method].serial:
         workers = 1
     try:
         timings = _run(jobs, flow_fn, scheduler, workers, progress)

@@ -1,65 +1,42 @@
-"""Networks that regress frame-to-frame motion from dense optical flow, and their input encoding.
+"""Networks that regress frame-to-frame motion from dense optical flow: their registry.
 
-`build_model(arch, input_hw, channels, output_size)` makes an LS-VO (`lsvo`) or ST-VO (`stvo`);
-both map a flow batch (B, C, H, W) to ``(pose (B, output_size), reconstruction or None)``.
-`prepare_input` turns stored flow (pixels) into what the networks see, in one place for training
-and prediction.
+`ARCHS` holds one record per network (name, report label, whether it reconstructs the flow, and its
+home: the module and class that build it); config, the experiment table and the CLI read it, and a
+new network is one module plus one record. This package holds only the records: `build_model`,
+`prepare_input` and the input encodings (`build.py`) are imported on first use, and `build_model`
+imports a network's home when it builds one, so reading `ARCHS` is cheap and a stage that only
+reads it does not depend on any network's code.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from importlib import import_module
 from typing import Literal
 
-import numpy as np
-from torch import nn
-
-from pipeline.models.lsvo import LSVO
-from pipeline.models.stvo import STVO
-
-Arch = Literal["lsvo", "stvo"]
-Encoding = Literal["raw", "color"]
-Network = Literal["ours", "published"]
-NETWORKS = ("ours", "published")
-ARCHS: dict[str, type[nn.Module]] = {"lsvo": LSVO, "stvo": STVO}
-CHANNELS: dict[str, int] = {"raw": 2, "color": 3}
+_HOMES = {"build_model": "build", "input_channels": "build", "prepare_input": "build", "Encoding": "build",
+          "Network": "build", "NETWORKS": "build", "CHANNELS": "build"}
 
 
-def build_model(
-    arch: Arch, input_hw: tuple[int, int] = (94, 300), channels: int = 2, output_size: int = 6,
-    network: Network = "ours",
-) -> nn.Module:
-    """A freshly initialised network for (channels, *input_hw) inputs; output_size 7 for quaternions;
-    network "published": the published Keras model's activations and initialisation (see each model)."""
-    if arch not in ARCHS:
-        raise ValueError(f"unknown architecture {arch!r}; expected one of {sorted(ARCHS)}")
-    if network not in NETWORKS:
-        raise ValueError(f"unknown network flavour {network!r}; expected one of {', '.join(NETWORKS)}")
-    return ARCHS[arch](tuple(input_hw), channels, output_size, published=network == "published")
+@dataclass(frozen=True)
+class Architecture:
+    """One network of the registry."""
+
+    name: str                 # 'lsvo': run names, params.yaml's train.archs and train.<name>
+    label: str                # 'LS-VO': the report's columns
+    home: str                 # its module in this package: 'lsvo' -> pipeline.models.lsvo
+    network: str              # the nn.Module class there, built as cls(input_hw, channels, output_size, published=)
+    reconstructs: bool        # an auto-encoder: its loss has a flow term (train.<name>.flow_weight)
 
 
-def input_channels(encoding: Encoding) -> int:
-    """Channels the networks see for an input encoding: 2 for raw (u, v), 3 for the colour wheel."""
-    if encoding not in CHANNELS:
-        raise ValueError(f"unknown input encoding {encoding!r}; expected one of {sorted(CHANNELS)}")
-    return CHANNELS[encoding]
+ARCHS: dict[str, Architecture] = {a.name: a for a in (
+    Architecture("stvo", "ST-VO", "stvo", "STVO", reconstructs=False),
+    Architecture("lsvo", "LS-VO", "lsvo", "LSVO", reconstructs=True),
+)}
+Arch = Literal["stvo", "lsvo"]  # the names of ARCHS, for type checkers and the params parser (a test keeps them equal)
 
 
-def prepare_input(
-    flow: np.ndarray,
-    encoding: Encoding,
-    flow_scale: float,
-    color_max_norm: float,
-) -> np.ndarray:
-    """Flow (B, 2, H, W) pixels -> network input (B, C, H, W) float32.
-
-    raw: u, v times flow_scale (params.yaml `train.flow_scale`; the published code: 1/255); color:
-    the colour-wheel RGB in [0, 1] (`pipeline.flowcolor`), saturated at color_max_norm pixels
-    (`train.color_max_norm`: one value for the whole dataset so that colour keeps the magnitude),
-    flow_scale unused.
-    """
-    input_channels(encoding)
-    if encoding == "color":
-        from pipeline.flowcolor import flow_to_color_batch
-
-        return flow_to_color_batch(flow, color_max_norm)
-    return np.ascontiguousarray(flow, dtype=np.float32) * np.float32(flow_scale)
+def __getattr__(name: str):
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(import_module(f"pipeline.models.{_HOMES[name]}"), name)

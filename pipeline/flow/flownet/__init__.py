@@ -122,3 +122,8 @@ def flownet_flow(
             raise InputError(f"{path}: FlowNet checkpoint not found")
         model, info = _load_cached(str(path.resolve()), path.stat().st_mtime_ns)
     return infer_flow(model, info, first, second, device=device, batch_size=batch_size, input_hw=input_hw)
+
+
+def make_flow(method: str, device, params: dict):
+    """The registry's factory (`pipeline.flow.METHODS`): `flownet_flow` with the method's params."""
+    return lambda a, b: flownet_flow(a, b, device=device, **params)
