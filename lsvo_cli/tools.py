@@ -184,3 +184,24 @@ def model_summary(
 
     summary = summarize(arch, input_hw=parse_pair(input), channels=channels)
     typer.echo(json.dumps(summary, indent=1) if as_json else render_summary(summary))
+
+
+@command(app, "dvc-deps")
+def dvc_deps(write: bool = typer.Option(False, "--write", help="Rewrite dvc.yaml's code deps instead of checking them.")) -> None:
+    """Check that each dvc.yaml stage lists exactly the code it runs (its stage module's import closure);
+    --write rewrites the code deps of every stage (run it after adding a module or a registry record)."""
+    from lsvo_cli.deps import problems, rewrite
+
+    root = Path.cwd()
+    if write:
+        text = rewrite(root)
+        changed = text != (root / "dvc.yaml").read_text()
+        if changed:
+            (root / "dvc.yaml").write_text(text)
+        typer.echo("dvc.yaml: code deps rewritten" if changed else "dvc.yaml: code deps already exact")
+        return
+    found = problems(root)
+    if found:
+        raise InputError(f"{found[0]} (and {len(found) - 1} more; `lsvo dvc-deps --write` rewrites them)"
+                         if len(found) > 1 else f"{found[0]} (`lsvo dvc-deps --write` rewrites it)")
+    typer.echo("dvc.yaml: every stage lists exactly the code it runs")
