@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import re
 import shutil
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
@@ -134,10 +135,10 @@ def load_torch(path: str | os.PathLike, map_location: object = "cpu") -> object:
     try:
         return torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # noqa: BLE001 - torch raises many types for foreign files
-        refused = next((line.split("Unsupported global:", 1)[1].strip() for line in str(error).splitlines()
-                        if isinstance(error, pickle.UnpicklingError) and "Unsupported global:" in line), None)
+        refused = re.search(r"Unsupported global: GLOBAL (\S+)", str(error)) if isinstance(error, pickle.UnpicklingError) else None
         if refused:
-            raise InputError(f"{path}: not plain weights: it holds Python objects a safe load refuses ({refused})") from None
+            raise InputError(f"{path}: not plain weights: it holds Python objects a safe load refuses "
+                             f"(the class {refused[1]})") from None
         raise InputError(f"{path}: not a readable PyTorch file ({type(error).__name__})") from None
 
 

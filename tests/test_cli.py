@@ -52,7 +52,8 @@ def test_flownet_import_of_pickled_objects_is_one_line(tmp_path):
     result = runner.invoke(app, ["flownet", "import", str(path), "--source", "clement", "--out", str(out)])
     assert result.exit_code == 1
     [line] = result.output.strip().splitlines()
-    assert line.startswith(f"error: {path}: not plain weights") and "Pickled" in line, line
+    assert line == (f"error: {path}: not plain weights: it holds Python objects a safe load refuses (the class "
+                    f"{Pickled.__module__}.Pickled)"), line
     assert not out.exists()
 
 

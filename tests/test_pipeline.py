@@ -84,14 +84,16 @@ def make_project(target: Path) -> Path:
     return target
 
 
-def tool_env() -> dict:
-    return {**os.environ, "DVC_NO_ANALYTICS": "1", "CI": "1",
+def tool_env(project: Path) -> dict:
+    """The environment of the tools run in `project`: its own code first (the venv's editable install
+    points at this checkout), the venv's commands, CI's quiet output."""
+    return {**os.environ, "DVC_NO_ANALYTICS": "1", "CI": "1", "PYTHONPATH": str(project),
             "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
 
 
 def repro(project: Path, *args: str) -> list[str]:
     """Run `dvc repro` in `project`; return the names of the stages that ran."""
-    result = subprocess.run([sys.executable, "-m", "dvc", "repro", *args], cwd=project, env=tool_env(),
+    result = subprocess.run([sys.executable, "-m", "dvc", "repro", *args], cwd=project, env=tool_env(project),
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return re.findall(r"Running stage '([^']+)'", result.stdout)
@@ -99,7 +101,7 @@ def repro(project: Path, *args: str) -> list[str]:
 
 def kill_repro_when(project: Path, ready, timeout: float = 900) -> None:
     """Start `dvc repro` in `project` and SIGKILL its whole process group once ready() holds."""
-    proc = subprocess.Popen([sys.executable, "-m", "dvc", "repro"], cwd=project, env=tool_env(),
+    proc = subprocess.Popen([sys.executable, "-m", "dvc", "repro"], cwd=project, env=tool_env(project),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.monotonic() + timeout
     try:
@@ -113,7 +115,7 @@ def kill_repro_when(project: Path, ready, timeout: float = 900) -> None:
 
 
 def lsvo(project: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([str(Path(sys.executable).parent / "lsvo"), *args], cwd=project, env=tool_env(),
+    return subprocess.run([str(Path(sys.executable).parent / "lsvo"), *args], cwd=project, env=tool_env(project),
                           capture_output=True, text=True)
 
 
@@ -178,7 +180,7 @@ def test_second_repro_does_nothing(project):
 def status(project: Path) -> set[str]:
     """The stages `dvc status` lists as changed, after the `params` stage has resolved params.yaml."""
     repro(project, "params")
-    result = subprocess.run([sys.executable, "-m", "dvc", "status", "--json"], cwd=project, env=tool_env(),
+    result = subprocess.run([sys.executable, "-m", "dvc", "status", "--json"], cwd=project, env=tool_env(project),
                             capture_output=True, text=True, check=True)
     return set(json.loads(result.stdout))
 
@@ -355,21 +357,48 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
                     (experiment, column, key)
 
 
-def test_dis_in_the_trained_flows_adds_its_columns(project):
-    """train.flows (with its stores in flow.methods) steers the graph and the report: adding dis trains,
-    predicts and reports ST-VO (DIS) and LS-VO (DIS), and reruns no BF or FlowNet training."""
+THROWAWAY = '''"""A flow method added for tests/test_pipeline.py: DIS at OpenCV's ultrafast preset."""
+
+from __future__ import annotations
+
+
+def make_flow(method: str, device, params: dict):
+    """The registry's factory: uint8 batches -> (B, 2, H, W) flow."""
+    from pipeline.flow.classic import dis_flow
+    from pipeline.imaging import to_grey
+
+    return lambda a, b: dis_flow(to_grey(a), to_grey(b), preset="ultrafast")
+'''
+
+
+def test_a_new_flow_method_is_its_module_and_one_record(project):
+    """A flow method added as a maintainer would: its module, one `register` line in pipeline/flow/__init__.py,
+    `lsvo dvc-deps --write`, and params.yaml choosing it (flow.methods, train.flows, its encoding); no other
+    file is edited. `dvc repro` computes its stores, trains and predicts its runs and reports ST-VO (Throwaway)
+    and LS-VO (Throwaway). The registry is read by every stage, so everything reruns: every output but
+    FlowNet's (see the kill drill), the evaluations and the report comes back byte-identical."""
+    before = outputs(project)
+    (project / "pipeline/flow/throwaway.py").write_text(THROWAWAY)
+    with open(project / "pipeline/flow/__init__.py", "a") as registry:
+        registry.write('\nregister(FlowMethod("throwaway", "Throwaway", "throwaway"))\n')
+    assert lsvo(project, "dvc-deps", "--write").returncode == 0
+    assert "pipeline/flow/throwaway.py" in (project / "dvc.yaml").read_text()
     params = yaml.safe_load((project / "params.yaml").read_text())
-    params["train"]["flows"].append("dis")
-    params["flow"]["methods"].append("dis")
+    params["flow"]["methods"].append("throwaway")
+    params["train"]["flows"].append("throwaway")
+    params["train"]["encoding"]["throwaway"] = "raw"
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     ran = set(repro(project))
-    dis_runs = {f"{stage}@dis-{arch}-0" for stage in ("train_d1", "train_d1d3", "predict_d1", "predict_d1d3")
-                for arch in ("stvo", "lsvo")}
-    assert ran == {"params", "flow@synthetic-dis-d1", "flow@synthetic-dis-d2", "flow@synthetic-dis-d3",
-                   "flow_blur@synthetic-dis", *dis_runs,
-                   "evaluate", "report"}
+    runs = {f"{stage}@throwaway-{arch}-0" for stage in ("train_d1", "train_d1d3", "predict_d1", "predict_d1d3")
+            for arch in ("stvo", "lsvo")}
+    assert {"flow@synthetic-throwaway-d1", "flow@synthetic-throwaway-d2", "flow@synthetic-throwaway-d3",
+            "flow_blur@synthetic-throwaway", *runs, "evaluate", "report"} <= ran
     metrics = json.loads((project / "data/report/synthetic/metrics.json").read_text())
     for variant in ("d1", "d2", "d2 + blur"):
-        for column in ("ST-VO (DIS)", "LS-VO (DIS)"):
-            assert metrics[variant][column]["segments"] >= 0, (variant, column)
-    assert "LS-VO (DIS)" in (project / "data/report/synthetic/report.md").read_text()
+        for column in ("ST-VO (Throwaway)", "LS-VO (Throwaway)"):
+            assert metrics[variant][column]["segments"] > 0, (variant, column)
+    assert "LS-VO (Throwaway)" in (project / "data/report/synthetic/report.md").read_text()
+    after = outputs(project)
+    kept = {path for path in before if "/flownet" not in path
+            and not path.startswith(("data/params.resolved.yaml", "data/evaluation/", "data/report/"))}
+    assert {path: after[path] for path in kept} == {path: before[path] for path in kept}
