@@ -149,7 +149,6 @@ stages:
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
-          - variants
     outs:
       - data/variants/${item.dataset}/index.json
 

@@ -77,10 +77,6 @@ synth:
   seed: 0
   workers: 2
 
-variants:
-  train: [d1, d3]         # variants made for the training sequences
-  test: [d1, d2]          # variants made for the test sequences (d2blur comes from `blur`)
-
 blur:
   radius: 10              # the paper's: kernel (2r+1)^2, sigma 0.3 (r - 1) + 0.8 (OpenCV's rule), at KITTI's width
   reference_width: 1241   # the native width the radius is defined at; each dataset's scales with its width (synthetic quick 372 px: 3, paper 620 px: 5)

@@ -21,7 +21,6 @@ from typing import Any, Literal, Union
 from pipeline.errors import InputError
 from pipeline.flow import METHODS
 from pipeline.models import Arch
-from pipeline.variants import VARIANTS
 
 PROFILES = ("quick", "study", "paper")
 Profile = Literal["quick", "study", "paper"]
@@ -32,7 +31,6 @@ STUDY_SEEDS = 3  # the study profile's spread rests on at least this many traini
 CHECKPOINT_METHODS = tuple(name for name, method in METHODS.items() if method.checkpoint)
 FlowMethod = Literal[tuple(name for name in METHODS if name not in CHECKPOINT_METHODS)]
 TrainedFlow = Literal[tuple(METHODS)]
-FrameVariant = Literal[tuple(name for name, variant in VARIANTS.items() if not variant.blurred)]
 Schedule = Literal["constant", "cosine"]
 
 
@@ -101,12 +99,6 @@ class Synth:
     def frames_of(self, sequence: str) -> int:
         """Frames rendered for `sequence`."""
         return self.sequence_frames.get(sequence, self.frames)
-
-
-@dataclass(frozen=True)
-class Variants:
-    train: list[FrameVariant]
-    test: list[FrameVariant]
 
 
 @dataclass(frozen=True)
@@ -262,7 +254,6 @@ class Params:
     build: Build
     datasets: dict[str, Dataset]
     synth: Synth
-    variants: Variants
     blur: Blur
     flow: Flow
     flownet: FlowNetPretrain

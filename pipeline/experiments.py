@@ -43,7 +43,13 @@ TRAININGS: dict[str, Training] = {t.name: t for t in (
     Training("d1", train=("d1",), test=("d1",)),
     Training("d1d3", train=("d1", "d3"), test=("d2", "d2blur")),
 )}
+TRAIN_VARIANTS = tuple(dict.fromkeys(v for t in TRAININGS.values() for v in t.train))
 TEST_VARIANTS = tuple(dict.fromkeys(v for t in TRAININGS.values() for v in t.test))  # report rows, in order
+
+
+def indexed_variants(variants: Iterable[str]) -> tuple[str, ...]:
+    """The variants the `variants` stage indexes for `variants` (a blurred one's frames are its unblurred's)."""
+    return tuple(dict.fromkeys(VARIANTS[v].unblurred for v in variants))
 REFERENCES = ("geometric", "zero", "constant")
 REFERENCE_LABELS = {"geometric": "geometric", "zero": "zero motion", "constant": "constant velocity"}
 TRIVIAL_LABELS = (REFERENCE_LABELS["zero"], REFERENCE_LABELS["constant"])

@@ -45,10 +45,10 @@ def run(params: Params) -> None:
     spec, blur, settings = params.test_data, params.blur, params.baseline
     vo = dataclasses.asdict(settings.vo)
     options = VoOptions(**{**vo, "ground": GroundOptions(**vo["ground"])})
-    tested = [VARIANTS[name] for name in experiments.TEST_VARIANTS]
-    index = select(read_index(experiments.variant_index(spec.name)), {v.unblurred for v in tested}, spec.test)
+    index = select(read_index(experiments.variant_index(spec.name)), experiments.indexed_variants(experiments.TEST_VARIANTS),
+                   spec.test)
     sequences = {s.name: s for s in open_sequences(spec) if s.name in spec.test}
-    means = {step: mean_training_target(params, step) for step in sorted({v.step for v in tested})}
+    means = {step: mean_training_target(params, step) for step in sorted({VARIANTS[v].step for v in experiments.TEST_VARIANTS})}
     with atomic_path(experiments.references_dir(spec.name)) as out, \
             progress_bar(len(sequences) * len(experiments.TEST_VARIANTS), "geometric VO") as advance:
 

@@ -11,8 +11,10 @@ from stages.common import log
 def run(params: Params, dataset: str | None = None) -> None:
     spec = params.spec(dataset)
     wanted: dict[str, list[str]] = {}
-    for sequences, variants in ((spec.train + spec.validation, params.variants.train), (spec.test, params.variants.test)):
-        for variant in variants:
+    # training and validation sequences get the trainings' variants, test sequences the tests' (their frames)
+    for sequences, variants in ((spec.train + spec.validation, experiments.TRAIN_VARIANTS),
+                                (spec.test, experiments.TEST_VARIANTS)):
+        for variant in experiments.indexed_variants(variants):
             wanted.setdefault(variant, [])
             wanted[variant] += [s for s in sequences if s not in wanted[variant]]
     stores = {s: experiments.frame_store(spec.name, s) for s in spec.sequences}

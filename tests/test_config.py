@@ -31,7 +31,7 @@ def test_study_profile_is_quick_with_longer_trainings_and_three_seeds(tmp_path):
     study, quick = Params.load(tmp_path / "study.yaml"), Params.load(ROOT / "params.yaml")
     assert study.train.seeds == [0, 1, 2] and study.train.lsvo.epochs > quick.train.lsvo.epochs
     assert study.train.stvo.epochs == study.train.lsvo.epochs
-    for section in ("flow", "baseline", "blur", "variants"):  # the same BF stores and baseline
+    for section in ("flow", "baseline", "blur"):  # the same BF stores and baseline
         assert getattr(study, section) == getattr(quick, section), section
     # the same world; only the test sequences are longer (quick's are cut to the 20-minute budget)
     spec = quick.spec("synthetic")
