@@ -151,7 +151,7 @@ def test_validation_splits(store):
 
 
 def weights(path: Path) -> dict[str, torch.Tensor]:
-    return load_checkpoint(path)["model"]
+    return load_checkpoint(path).model
 
 
 CONFIG = train_config("lsvo", epochs=2, batch_size=4, lr=1e-4, lr_schedule="constant", seed=0, val_sequences=("01",),
@@ -163,8 +163,9 @@ def test_resume_equals_uninterrupted_and_is_deterministic(store, tmp_path):
     straight = train(sources, tmp_path / "a", CONFIG, num_threads=1)
     first = train(sources, tmp_path / "c", dataclasses.replace(CONFIG, epochs=1), num_threads=1)
     assert without_wall_time(first) == without_wall_time(straight[:1])  # same seed and data: same metrics
-    assert load_checkpoint(tmp_path / "c" / "model.pt")["epoch"] == 1
-    resumed = train(sources, tmp_path / "c", CONFIG, num_threads=1)
+    assert load_checkpoint(tmp_path / "c" / "model.pt").epoch == 1
+    assert not (tmp_path / "c" / "model.resume.pt").exists()  # a finished run leaves no resume point
+    resumed = train(sources, tmp_path / "c", CONFIG, num_threads=1)  # more epochs at a constant rate: from model.pt
     assert without_wall_time(resumed) == without_wall_time(straight)
     a, c = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "c" / "model.pt")
     assert a.keys() == c.keys() and all(torch.equal(a[k], c[k]) for k in a)
@@ -190,7 +191,9 @@ def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, mon
     monkeypatch.setattr(ChunkLoader, "batches", crash_in_epoch_2)
     with pytest.raises(KeyboardInterrupt):
         train(sources, tmp_path / "b", config, num_threads=1, checkpoint_seconds=0)
-    assert load_checkpoint(tmp_path / "b" / "model.pt")["epoch"] == 1
+    # killed mid-run: the resume point beside the output, no model.pt (as DVC leaves a stage it reruns)
+    assert load_checkpoint(tmp_path / "b" / "model.resume.pt").epoch == 1
+    assert not (tmp_path / "b" / "model.pt").exists()
     assert not list((tmp_path / "b").glob("*partial*"))
     with open(tmp_path / "b" / "log.csv") as handle:
         logged = [{"seconds": float(row["seconds"])} for row in csv.DictReader(handle)]
@@ -198,9 +201,67 @@ def test_interrupted_mid_epoch_resumes_from_last_checkpoint(store, tmp_path, mon
     resumed = train(sources, tmp_path / "b", config, num_threads=1)
     assert without_wall_time(resumed) == without_wall_time(straight)
     assert resumed[0]["seconds"] == logged[0]["seconds"]  # the resumed epoch keeps the wall time log.csv had
+    assert not (tmp_path / "b" / "model.resume.pt").exists()
     a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
+
+
+def test_resume_point_before_model_pt_and_a_stale_one_ignored(store, tmp_path, monkeypatch, caplog):
+    """A run extending a finished model.pt and killed in its last epoch resumes from its resume point, not
+    from model.pt; a resume point of another configuration is ignored (model.pt's run goes on)."""
+    sources = [(store, "00_d1")]
+    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=3)
+    straight = tmp_path / "a" / "model.pt"
+    train(sources, straight.parent, config, num_threads=1)
+    run = tmp_path / "b"
+    train(sources, run, dataclasses.replace(config, epochs=1), num_threads=1)
+    real = ChunkLoader.batches
+
+    def crash_in_epoch_3(self, epoch=0):
+        if epoch == 2:
+            raise KeyboardInterrupt
+        yield from real(self, epoch)
+
+    monkeypatch.setattr(ChunkLoader, "batches", crash_in_epoch_3)
+    with pytest.raises(KeyboardInterrupt):
+        train(sources, run, config, num_threads=1, checkpoint_seconds=0)
+    monkeypatch.setattr(ChunkLoader, "batches", real)
+    assert (load_checkpoint(run / "model.pt").epoch, load_checkpoint(run / "model.resume.pt").epoch) == (1, 2)
+    with caplog.at_level("INFO"):
+        train(sources, run, config, num_threads=1)
+    assert "model.resume.pt: resuming after epoch 2" in caplog.text
+    assert (run / "model.pt").read_bytes() == straight.read_bytes() and not (run / "model.resume.pt").exists()
+
+    other = tmp_path / "c"
+    train(sources, other, dataclasses.replace(config, lr=1e-2, epochs=1), num_threads=1)
+    (other / "model.pt").rename(run / "model.resume.pt")
+    caplog.clear()
+    with caplog.at_level("INFO"):
+        train(sources, run, config, num_threads=1)
+    assert "model.resume.pt: written with another configuration" in caplog.text
+    assert "model.pt: resuming after epoch 3" in caplog.text  # nothing left to train
+    assert (run / "model.pt").read_bytes() == straight.read_bytes()
+    assert (run / "model.resume.pt").exists()  # not this run's: left as it was
+
+
+def test_killed_before_the_rename_publishes_the_last_resume_point(store, tmp_path, monkeypatch):
+    """Killed between writing the last epoch's resume point and renaming it to model.pt: the rerun renames it
+    and trains nothing."""
+    import pipeline.vo.train
+
+    sources = [(store, "00_d1")]
+    config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=1)
+    train(sources, tmp_path / "a", config, num_threads=1)
+    run = tmp_path / "b"
+    run.mkdir()
+    for name, target in (("model.pt", "model.resume.pt"), ("log.csv", "log.csv")):
+        (run / target).write_bytes((tmp_path / "a" / name).read_bytes())
+    monkeypatch.setattr(pipeline.vo.train, "_train_epoch", lambda *args: pytest.fail("trained again"))
+    history = train(sources, run, config, num_threads=1)
+    assert [row["epoch"] for row in history] == [1]
+    assert sorted(p.name for p in run.iterdir()) == ["log.csv", "model.pt"]
+    assert (run / "model.pt").read_bytes() == (tmp_path / "a" / "model.pt").read_bytes()
 
 
 def test_checkpoints_are_written_at_most_every_checkpoint_seconds_and_after_the_last_epoch(store, tmp_path,
@@ -211,12 +272,13 @@ def test_checkpoints_are_written_at_most_every_checkpoint_seconds_and_after_the_
     config = dataclasses.replace(CONFIG, arch="stvo", val_sequences=(), epochs=3)
     saves = []
     real = pipeline.vo.train.save_checkpoint
-    monkeypatch.setattr(pipeline.vo.train, "save_checkpoint", lambda path, state: (saves.append(state["epoch"]),
+    monkeypatch.setattr(pipeline.vo.train, "save_checkpoint", lambda path, state: (saves.append(state.epoch),
                                                                                    real(path, state)))
     history = train(sources, tmp_path / "a", config, num_threads=1, checkpoint_seconds=3600)
     assert saves == [3]
     train(sources, tmp_path / "b", config, num_threads=1, checkpoint_seconds=0)
     assert saves == [3, 1, 2, 3]
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == ["log.csv", "model.pt"]  # the last one renamed
     assert len(history) == 3 and len((tmp_path / "a" / "log.csv").read_text().splitlines()) == 4
     a, b = weights(tmp_path / "a" / "model.pt"), weights(tmp_path / "b" / "model.pt")
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -229,7 +291,7 @@ def test_cosine_schedule_decays_per_batch_and_ties_the_weights_to_the_epochs(sto
     train(sources, tmp_path / "a", config, num_threads=1)
     state = load_checkpoint(tmp_path / "a" / "model.pt")
     total = 2 * math.ceil(14 / config.batch_size)  # two epochs of 00_d1's 14 pairs
-    last = state["optimizer"]["param_groups"][0]["lr"]
+    last = state.optimizer["param_groups"][0]["lr"]
     assert last == pytest.approx(learning_rate(1e-3, "cosine", total - 1, total)) and last < 1e-4
     data = [{"x": 1}]
     assert config.digest(sources, data) != dataclasses.replace(config, epochs=3).digest(sources, data)
@@ -252,14 +314,15 @@ def test_log_csv_and_checkpoint_contents(store, tmp_path):
     for row in history:
         assert row["train_loss"] == pytest.approx(row["train_pose"] + row["train_flow"])
     state = load_checkpoint(tmp_path / "run" / "model.pt")
-    assert state["arch"] == "lsvo" and state["input_shape"] == [2, H, W] and state["output_size"] == 7
-    assert (state["encoding"], state["flow_scale"], state["rotation"], state["epoch"]) == ("raw", 0.1, "quaternion", 3)
+    assert state.arch == "lsvo" and state.input_shape == [2, H, W] and state.output_size == 7
+    assert (state.encoding, state.flow_scale, state.rotation, state.epoch) == ("raw", 0.1, "quaternion", 3)
     sources = [(store, "00_d1"), (store, "01_d1")]
     data = data_identity(open_sources(sources))
-    assert state["config_hash"] == config.digest(sources, data)
-    assert state["config_hash"] == dataclasses.replace(config, epochs=9).digest(sources, data)
-    assert state["config_hash"] != dataclasses.replace(config, lr=1).digest(sources, data)
-    assert {"optimizer", "scaler", "rng", "history"} <= state.keys()
+    assert state.config_hash == config.digest(sources, data)
+    assert state.config_hash == dataclasses.replace(config, epochs=9).digest(sources, data)
+    assert state.config_hash != dataclasses.replace(config, lr=1).digest(sources, data)
+    assert state.optimizer["state"] and "torch" in state.rng and len(state.history) == 3
+    assert state.scaler == {}  # no float16 on a CPU: the gradient scaler is off
 
 
 def test_changed_config_trains_afresh(store, tmp_path):
@@ -280,7 +343,7 @@ def test_changed_flow_trains_afresh(store, tmp_path):
     group.attrs.update(method="other", params={"alpha": 1})
     extended = train(sources, tmp_path / "r", dataclasses.replace(config, epochs=2), num_threads=1)
     assert [row["epoch"] for row in extended] == [1, 2]
-    assert load_checkpoint(tmp_path / "r" / "model.pt")["epoch"] == 2
+    assert load_checkpoint(tmp_path / "r" / "model.pt").epoch == 2
     straight = train(sources, tmp_path / "s", dataclasses.replace(config, epochs=2), num_threads=1)
     assert without_wall_time(extended) == without_wall_time(straight)
 
@@ -297,7 +360,7 @@ def test_predict_trajectory_chains_the_predicted_motions(store, checkpoint, tmp_
     predictor = Predictor.load(checkpoint)
     flow, _ = open_flow_group(store, "01_d1").read(0, 10)
     with torch.inference_mode():
-        x = torch.from_numpy(flow * np.float32(predictor.state["flow_scale"]))
+        x = torch.from_numpy(flow * np.float32(predictor.facts.flow_scale))
         direct = predictor.model(x)[0].double().numpy()
     np.testing.assert_allclose(predictor.targets(store, "01_d1", batch_size=64), targets, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(targets, direct, rtol=1e-4, atol=1e-6)
@@ -328,9 +391,7 @@ def test_predict_bad_input(store, checkpoint, tmp_path):
     torch.save({"weights": torch.zeros(3)}, tmp_path / "plain.pt")
     with pytest.raises(InputError, match="not an LS-VO training checkpoint"):
         Predictor.load(tmp_path / "plain.pt")
-    state = load_checkpoint(checkpoint)
-    state["arch"] = "stvo"
-    torch.save(state, tmp_path / "liar.pt")
+    torch.save(dataclasses.replace(load_checkpoint(checkpoint), arch="stvo").to_dict(), tmp_path / "liar.pt")
     with pytest.raises(InputError, match="do not fit a stvo network"):
         Predictor.load(tmp_path / "liar.pt")
     with pytest.raises(InputError, match="checkpoint not found"):
@@ -356,8 +417,8 @@ def test_colour_encoding_trains_and_predicts(store, tmp_path):
     config = dataclasses.replace(CONFIG, arch="stvo", encoding="color", color_max_norm=4.0, val_sequences=(), epochs=1)
     train([(store, "00_d1")], tmp_path / "colour", config, num_threads=1)
     predictor = Predictor.load(tmp_path / "colour" / "model.pt")
-    assert predictor.state["input_shape"] == [3, H, W] and predictor.state["color_max_norm"] == 4.0
-    assert predictor.model.conv1[0].in_channels == 3 and "optimizer" not in predictor.state
+    assert predictor.facts.input_shape == [3, H, W] and predictor.facts.color_max_norm == 4.0
+    assert predictor.model.conv1[0].in_channels == 3 and not predictor.facts.optimizer and not predictor.facts.model
     assert predict_trajectory(tmp_path / "colour" / "model.pt", store, "01_d1").shape == (11, 4, 4)
 
 
@@ -468,7 +529,7 @@ def test_training_is_identical_beside_a_cpu_hungry_process(tmp_path, precision):
         loaded = train(sources, tmp_path / "loaded", config, num_threads=2, checkpoint_seconds=0)
     assert without_wall_time(quiet) == without_wall_time(loaded)
     a, b = (load_checkpoint(tmp_path / name / "model.pt") for name in ("quiet", "loaded"))
-    assert "seconds" not in a["history"][0] and "seconds" in quiet[0]  # wall times: log.csv only
-    assert a["precision"] == b["precision"] == precision
+    assert "seconds" not in a.history[0] and "seconds" in quiet[0]  # wall times: log.csv only
+    assert a.precision == b.precision == precision
     # the whole file too (what DVC hashes: an equal retraining reruns no prediction)
     assert (tmp_path / "quiet" / "model.pt").read_bytes() == (tmp_path / "loaded" / "model.pt").read_bytes()

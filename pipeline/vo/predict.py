@@ -18,7 +18,7 @@ from pipeline import geometry
 from pipeline.datasets.kitti import write_poses
 from pipeline.errors import InputError
 from pipeline.models import build_model
-from pipeline.vo.checkpoints import load_checkpoint, without_wall_time
+from pipeline.vo.checkpoints import Checkpoint, load_checkpoint, without_wall_time
 from pipeline.vo.device import autocast_dtype, precision_name
 from pipeline.vo.loader import Chunk, ChunkLoader, batch_transform, open_sources
 
@@ -28,7 +28,7 @@ class Predictor:
     """A trained network in eval mode (channels-last) and its checkpoint's facts, without weights."""
 
     model: torch.nn.Module
-    state: dict
+    facts: Checkpoint
     checkpoint: str
 
     @classmethod
@@ -36,22 +36,21 @@ class Predictor:
         cls, checkpoint: str | os.PathLike, device: str | torch.device | None = None, arch: str | None = None
     ) -> Predictor:
         """arch: the architecture the caller expects; a checkpoint of another one is an InputError."""
-        state = load_checkpoint(checkpoint)
-        if arch is not None and state["arch"] != arch:
-            raise InputError(f"{checkpoint}: a {state['arch']} checkpoint, not {arch}")
-        channels, height, width = state["input_shape"]
-        model = build_model(state["arch"], (height, width), channels, state["output_size"], state.get("network", "ours"))
+        saved = load_checkpoint(checkpoint)
+        if arch is not None and saved.arch != arch:
+            raise InputError(f"{checkpoint}: a {saved.arch} checkpoint, not {arch}")
+        channels, height, width = saved.input_shape
+        model = build_model(saved.arch, (height, width), channels, saved.output_size, saved.network)
         try:
-            model.load_state_dict(state["model"])
+            model.load_state_dict(saved.model)
         except RuntimeError:
             raise InputError(
-                f"{checkpoint}: its weights do not fit a {state['arch']} network for {channels}x{height}x{width} input"
+                f"{checkpoint}: its weights do not fit a {saved.arch} network for {channels}x{height}x{width} input"
             ) from None
         device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         # Forward only: channels-last is faster and safe here (its CPU backward of upconv2 is not, see training).
         model = model.to(device, memory_format=torch.channels_last).eval()
-        facts = {k: v for k, v in state.items() if k not in ("model", "optimizer", "scaler", "rng")}
-        return cls(model, facts, os.fspath(checkpoint))
+        return cls(model, saved.facts(), os.fspath(checkpoint))
 
     @property
     def device(self) -> torch.device:
@@ -60,14 +59,13 @@ class Predictor:
     @property
     def autocast(self) -> torch.dtype | None:
         """The compute type of inference: the training's `precision` setting on this device."""
-        return autocast_dtype(self.device, self.state.get("config", {}).get("precision", "auto"))
+        return autocast_dtype(self.device, self.facts.precision_setting)
 
     def provenance(self) -> dict:
         """Where and in which precision the network trained (as its checkpoint records) and predicts now, and
         its per-epoch losses (the model is the last epoch's)."""
-        history = without_wall_time(self.state.get("history", []))  # checkpoints before 2026-12-18 kept it
-        return {"train": {"device": self.state.get("device", "unrecorded"),
-                          "precision": self.state.get("precision", "unrecorded")},
+        history = without_wall_time(self.facts.history)  # checkpoints before 2026-12-18 kept it
+        return {"train": {"device": self.facts.device, "precision": self.facts.precision},
                 "predict": {"device": self.device.type, "precision": precision_name(self.autocast)},
                 "history": history}
 
@@ -88,7 +86,7 @@ class Predictor:
 
     def _open(self, store: str, group: str):
         (source,) = open_sources([(store, group)], need_targets=False)
-        expected = list(self.state["input_shape"][1:])
+        expected = list(self.facts.input_shape[1:])
         if list(source.shape[2:]) != expected:
             raise InputError(
                 f"{store}/{group}: flow is {source.shape[2]}x{source.shape[3]} (HxW) but {self.checkpoint} "
@@ -98,10 +96,10 @@ class Predictor:
 
     def _targets(self, source, batch_size: int) -> np.ndarray:
         chunks = [Chunk(0, start, stop) for start, stop in source.chunk_bounds()]
-        state = self.state
-        transform = batch_transform(state["encoding"], state["flow_scale"], "euler", state["color_max_norm"])
+        facts = self.facts
+        transform = batch_transform(facts.encoding, facts.flow_scale, "euler", facts.color_max_norm)
         device, amp = self.device, self.autocast
-        out = [np.zeros((0, state["output_size"]))]
+        out = [np.zeros((0, facts.output_size))]
         # The precision the network trained in: bfloat16 convolutions make LS-VO inference 2x faster on a CPU.
         with torch.inference_mode(), torch.autocast(device.type, dtype=amp, enabled=amp is not None):
             for x, _ in ChunkLoader([source], chunks, batch_size, transform).epoch():

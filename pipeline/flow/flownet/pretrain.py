@@ -4,11 +4,16 @@ FlyingChairs-like pairs (`pipeline.datasets.synthetic.chairs`), optionally mixed
 ``extra_pairs`` iterator (e.g. the synthetic driving world's ground-truth flow), trained as
 FlowNetPytorch trains: multi-scale EPE on flow / div_flow with weights 0.32 .. 0.005 (flow2 ..
 flow6), targets area-downsampled, Adam at a constant rate or on a cosine decay (`learning_rate`).
-Augmentation: photometric jitter and flips (with the flow sign changed). Resumable: the optimiser, step and RNG states live in ``<out stem>.resume.pt``,
-written atomically every ``checkpoint_every`` steps; the final model is the project checkpoint
-format (`checkpoints.make_checkpoint`, source "pretrained", clement normalisation).
+Augmentation: photometric jitter and flips (with the flow sign changed). Resumable: the optimiser,
+step and RNG states and the count of extra pairs taken live in ``<out stem>.resume.pt``, beside the
+output (which DVC deletes before it reruns the stage), written atomically every ``checkpoint_every``
+steps and after the last. It stays after a finished run: a rerun with the same settings rewrites the
+same output, a constant-rate run given more steps continues, other settings start afresh. The final
+model is the project checkpoint format (`checkpoints.make_checkpoint`, source "pretrained", clement
+normalisation).
 """
 
+import dataclasses
 import logging
 from collections.abc import Iterator
 from pathlib import Path
@@ -118,6 +123,22 @@ def _batch(rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_f
     return normalise_pair(images[0], images[1], NORMALISATIONS["pretrained"]), target, valid
 
 
+class _Counted(Iterator[Pair]):
+    """An iterator that counts the items taken from it: a resume skips as many from a fresh one."""
+
+    def __init__(self, items: Iterator[Pair]) -> None:
+        self.items, self.taken = items, 0
+
+    def __next__(self) -> Pair:
+        item = next(self.items)
+        self.taken += 1
+        return item
+
+    def skip(self, count: int) -> None:
+        for _ in range(count):
+            next(self)
+
+
 def resume_path(out: Path) -> Path:
     """Where the training state of ``out`` lives (optimiser, step, RNG states, loss history)."""
     return out.with_name(out.stem + ".resume.pt")
@@ -150,7 +171,8 @@ def pretrain(
     rendered at this size (default ``size``) and cropped; their motions scale with the render size. n_pairs: train
     on a fixed set of that many chairs pairs (None: a new pair for every sample). extra_pairs: an iterator of (img1, img2, flow)
     pairs (flow may be non-finite where unknown) used for a fraction ``extra_fraction`` of the
-    samples; its position is not part of the resume state. width: the channel-width multiplier
+    samples; a resume skips the pairs the saved steps took, so it must yield the same pairs on every
+    run (as `cycle_random` does). width: the channel-width multiplier
     (`Layout.width`). Deterministic on CPU for a seed, also across a resume. Returns the checkpoint info (``training`` holds the settings and losses).
     """
     out = Path(out)
@@ -158,8 +180,6 @@ def pretrain(
     render_size = tuple(render_size or size)
     if size[0] % SIZE_MULTIPLE or size[1] % SIZE_MULTIPLE:
         raise InputError(f"{out}: pretraining size must be multiples of {SIZE_MULTIPLE}, got {size[0]}x{size[1]}")
-    device = torch.device(device) if device is not None else default_device()
-    retain_freed_memory()
     settings = {
         "variant": variant, "batch_size": batch_size, "lr": lr, "size": list(size),
         "render_size": list(render_size), "seed": seed,
@@ -168,62 +188,100 @@ def pretrain(
         **({"steps": steps} if lr_schedule != "constant" else {}),
     }
     learning_rate(lr, lr_schedule, 0, steps)  # an unknown schedule fails before any work
+    device = torch.device(device) if device is not None else default_device()
+    run = _setup(settings, device, extra_pairs)
+    state_file = resume_path(out)
+    if resume and state_file.exists():
+        _resume(run, state_file, steps)
+    show = interactive() if progress is None else progress
+    with progress_bar(show, f"pretrain FlowNet{variant}", steps - min(run.step, steps)) as advance:
+        while run.step < steps:
+            loss = _train_step(run, steps)
+            advance(text=f"loss {loss:.1f}")
+            if run.step % checkpoint_every == 0 or run.step == steps:
+                save_checkpoint(state_file, run.state())
 
+    checkpoint = make_checkpoint(run.model.eval(), "pretrained",
+                                 training={**settings, "steps": run.step, "losses": run.losses})
+    save_checkpoint(out, checkpoint)
+    return checkpoint_info(checkpoint)
+
+
+@dataclasses.dataclass
+class _Pretraining:
+    """What a pretraining works with and how far it got: built by `_setup`, restored by `_resume`,
+    advanced by `_train_step`."""
+
+    settings: dict  # what decides the weights (a resume needs the same)
+    device: torch.device
+    model: FlowNetBase
+    optimizer: torch.optim.Optimizer
+    rng: np.random.Generator
+    fixed_pairs: list[Pair] | None
+    extra_pairs: _Counted | None
+    step: int = 0
+    losses: list[float] = dataclasses.field(default_factory=list)
+
+    def state(self) -> dict:
+        """The resume state: settings, step, losses, weights, optimiser, generators and extra pairs taken."""
+        return {
+            "settings": self.settings, "step": self.step, "losses": self.losses,
+            "state_dict": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
+            "optimizer": self.optimizer.state_dict(), "numpy_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(), "extra_taken": self.extra_pairs.taken if self.extra_pairs else 0,
+        }
+
+
+def _setup(settings: dict, device: torch.device, extra_pairs: Iterator[Pair] | None) -> _Pretraining:
+    """The seeded generators, the model (prediction heads at zero), its optimiser and the fixed chairs pairs."""
+    retain_freed_memory()
+    seed = settings["seed"]
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    model = build_flownet(Layout(variant=variant, batch_norm=batch_norm, width=width)).to(device)
+    model = build_flownet(Layout(variant=settings["variant"], batch_norm=settings["batch_norm"],
+                                 width=settings["width"])).to(device)
     with torch.no_grad():  # start from zero flow: a short run then improves on "no motion" at once
         for name in ("predict_flow6", "predict_flow5", "predict_flow4", "predict_flow3", "predict_flow2"):
             getattr(model, name).weight.zero_()
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr, fused=True)  # fused: 3-5x faster on CPU
-    chairs_needed = extra_pairs is None or extra_fraction < 1.0
+    optimizer = torch.optim.Adam(model.parameters(), lr=settings["lr"], fused=True)  # fused: 3-5x faster on CPU
+    n_pairs, render_size = settings["n_pairs"], settings["render_size"]
+    chairs_needed = extra_pairs is None or settings["extra_fraction"] < 1.0
     fixed_pairs = [render_chairs_pair(rng, *render_size) for _ in range(n_pairs)] if n_pairs and chairs_needed else None
-    step, losses = 0, []
+    return _Pretraining(settings, device, model.train(), optimizer, rng, fixed_pairs,
+                        _Counted(extra_pairs) if extra_pairs is not None else None)
 
-    state_file = resume_path(out)
-    state = read_torch_file(state_file) if resume and state_file.exists() else None
-    if state is not None and state["settings"] != settings:
+
+def _resume(run: _Pretraining, state_file: Path, steps: int) -> None:
+    """Continue from `state_file` when it was saved with the same settings after at most `steps` steps."""
+    state = read_torch_file(state_file)
+    if state["settings"] != run.settings:
         log.warning("%s: saved with other settings %s: starting afresh", state_file, state["settings"])
-        state = None
-    if state is not None and state["step"] > steps:
+        return
+    if state["step"] > steps:
         log.warning("%s: saved after %d steps, more than the %d asked: starting afresh", state_file, state["step"], steps)
-        state = None
-    if state is not None:
-        model.load_state_dict(state["state_dict"])
-        optimizer.load_state_dict(state["optimizer"])
-        rng.bit_generator.state = state["numpy_rng"]
-        torch.set_rng_state(state["torch_rng"])
-        step, losses = state["step"], list(state["losses"])
+        return
+    run.model.load_state_dict(state["state_dict"])
+    run.optimizer.load_state_dict(state["optimizer"])
+    run.rng.bit_generator.state = state["numpy_rng"]
+    torch.set_rng_state(state["torch_rng"])
+    if run.extra_pairs is not None:
+        run.extra_pairs.skip(state.get("extra_taken", 0))  # resume states before 2026-12-20 did not count them
+    run.step, run.losses = state["step"], list(state["losses"])
 
-    def save_state() -> None:
-        save_checkpoint(state_file, {
-            "settings": settings, "step": step, "losses": losses,
-            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-            "optimizer": optimizer.state_dict(), "numpy_rng": rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(),
-        })
 
-    model.train()
-    show = interactive() if progress is None else progress
-    with progress_bar(show, f"pretrain FlowNet{variant}", steps - min(step, steps)) as advance:
-        while step < steps:
-            x, target, valid = _batch(
-                rng, batch_size, size, render_size, fixed_pairs, extra_pairs, extra_fraction, device
-            )
-            set_learning_rate(optimizer, learning_rate(lr, lr_schedule, step, steps))
-            loss = multiscale_epe(model(x), target, valid)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            step += 1
-            losses.append(loss.item())
-            advance(text=f"loss {losses[-1]:.1f}")
-            if step % checkpoint_every == 0 or step == steps:
-                save_state()
-
-    checkpoint = make_checkpoint(model.eval(), "pretrained", training={**settings, "steps": step, "losses": losses})
-    save_checkpoint(out, checkpoint)
-    return checkpoint_info(checkpoint)
+def _train_step(run: _Pretraining, steps: int) -> float:
+    """One optimiser step of a run of `steps` steps (its learning rate by the schedule); returns its loss."""
+    settings = run.settings
+    x, target, valid = _batch(run.rng, settings["batch_size"], tuple(settings["size"]), settings["render_size"],
+                              run.fixed_pairs, run.extra_pairs, settings["extra_fraction"], run.device)
+    set_learning_rate(run.optimizer, learning_rate(settings["lr"], settings["lr_schedule"], run.step, steps))
+    loss = multiscale_epe(run.model(x), target, valid)
+    run.optimizer.zero_grad()
+    loss.backward()
+    run.optimizer.step()
+    run.step += 1
+    run.losses.append(loss.item())
+    return run.losses[-1]
 
 
 def chairs_test_pairs(count: int, height: int, width: int, seed: int = 12345) -> list[Pair]:
