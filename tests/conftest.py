@@ -43,6 +43,27 @@ def busy_cpus(count: int = 2, niceness: int = 0) -> Iterator[None]:
             hog.wait()
 
 
+@contextmanager
+def pretraining_killed_in_step(step: int) -> Iterator[None]:
+    """FlowNet pretraining in the block is killed (KeyboardInterrupt) in its `step`-th step, between checkpoints."""
+    import pipeline.flow.flownet.pretrain as module
+
+    real, calls = module.multiscale_epe, []
+
+    def crash(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == step:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    module.multiscale_epe = crash
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            yield
+    finally:
+        module.multiscale_epe = real
+
+
 @pytest.fixture(scope="session")
 def reference() -> Path:
     if not REFERENCE.is_dir():

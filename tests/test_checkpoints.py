@@ -9,6 +9,7 @@ import sys
 
 import pytest
 import torch
+from conftest import pretraining_killed_in_step
 
 from pipeline.errors import InputError
 from pipeline.flow.flownet.pretrain import chairs_test_pairs, pretrain, resume_path
@@ -100,20 +101,23 @@ def test_checkpoint_errors_are_one_line(tmp_path):
 PRETRAIN = dict(variant="S", batch_size=2, size=(64, 64), n_pairs=1, seed=2, progress=False, width=0.125)
 
 
-def test_pretraining_with_its_output_deleted_resumes_to_the_same_file(tmp_path):
-    """DVC deletes flownet.pt before it reruns the stage: the resume point beside it (kept after a finished
-    run) gives the same file again, and a constant-rate run given more steps continues from it."""
+def test_pretraining_with_its_output_deleted_trains_afresh_to_the_same_file(tmp_path):
+    """DVC deletes flownet.pt before it reruns the stage (its data or code changed): a finished run left no
+    state to resume from, so the rerun trains afresh (here, unchanged inputs: the same bytes); a run killed
+    mid-way with its output deleted resumes from its state to the same file as well."""
     out = tmp_path / "flownet.pt"
     pretrain(out, steps=2, **PRETRAIN)
     first = out.read_bytes()
-    assert resume_path(out).exists()
+    assert not resume_path(out).exists()
     out.unlink()
     pretrain(out, steps=2, **PRETRAIN)
     assert out.read_bytes() == first
-    pretrain(tmp_path / "straight.pt", steps=3, **PRETRAIN)
     out.unlink()
-    pretrain(out, steps=3, **PRETRAIN)
-    assert out.read_bytes() == (tmp_path / "straight.pt").read_bytes()
+    with pretraining_killed_in_step(2):
+        pretrain(out, steps=2, checkpoint_every=1, **PRETRAIN)
+    assert not out.exists() and resume_path(out).exists()
+    pretrain(out, steps=2, checkpoint_every=1, **PRETRAIN)
+    assert out.read_bytes() == first
 
 
 def test_pretraining_resume_skips_the_extra_pairs_taken(tmp_path):
@@ -125,7 +129,8 @@ def test_pretraining_resume_skips_the_extra_pairs_taken(tmp_path):
     settings = dict(PRETRAIN, extra_fraction=0.5)
     pretrain(tmp_path / "straight.pt", steps=3, extra_pairs=cycle_random(pool, 2), **settings)
     out = tmp_path / "resumed.pt"
-    pretrain(out, steps=2, extra_pairs=cycle_random(pool, 2), **settings)
+    with pretraining_killed_in_step(3):
+        pretrain(out, steps=3, checkpoint_every=1, extra_pairs=cycle_random(pool, 2), **settings)
     assert torch.load(resume_path(out), weights_only=True)["extra_taken"] > 0
-    pretrain(out, steps=3, extra_pairs=cycle_random(pool, 2), **settings)
+    pretrain(out, steps=3, checkpoint_every=1, extra_pairs=cycle_random(pool, 2), **settings)
     assert out.read_bytes() == (tmp_path / "straight.pt").read_bytes()

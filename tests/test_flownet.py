@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import pretraining_killed_in_step
 
 from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
@@ -228,10 +229,13 @@ def test_learning_rate_schedules():
 def test_cosine_pretraining_decays_and_resumes_only_into_the_same_length(tmp_path, caplog):
     settings = dict(variant="S", batch_size=2, size=(64, 64), n_pairs=1, seed=2, progress=False, width=0.125,
                     lr_schedule="cosine", checkpoint_every=1)
-    info = pretrain(tmp_path / "k.pt", steps=2, **settings)
+    info = pretrain(tmp_path / "done.pt", steps=2, **settings)
     assert info["training"]["lr_schedule"] == "cosine" and info["training"]["steps"] == 2
+    assert not resume_path(tmp_path / "done.pt").exists()  # finished: nothing left to resume
+    with pretraining_killed_in_step(2):
+        pretrain(tmp_path / "k.pt", steps=2, **settings)
     state = torch.load(resume_path(tmp_path / "k.pt"), weights_only=True)
-    assert state["optimizer"]["param_groups"][0]["lr"] == pytest.approx(5e-5)  # step 1 of 2 at lr 1e-4
+    assert state["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-4)  # saved after step 1 of 2, whose rate is the full 1e-4
     with caplog.at_level("WARNING"):  # a 3-step cosine is another decay: the 2-step state is not used
         info = pretrain(tmp_path / "k.pt", steps=3, **settings)
     assert "other settings" in caplog.text and len(info["training"]["losses"]) == 3
@@ -250,40 +254,17 @@ def test_pretraining_reduces_epe_and_resumes_exactly(tmp_path, caplog):
     before = float(np.mean([np.linalg.norm(p[2], axis=0).mean() for p in pairs]))
     assert mean_epe(model, loaded, pairs) < 0.95 * before  # measured 0.92 (30 steps, CPU)
 
-    # Two steps then a resume to four give the same weights as four steps in one go.
-    pretrain(tmp_path / "b.pt", steps=4, **settings)
-    pretrain(tmp_path / "c.pt", steps=2, **settings)
-    assert resume_path(tmp_path / "c.pt").exists()
-    pretrain(tmp_path / "c.pt", steps=4, **settings)
-    b, c = (torch.load(tmp_path / f"{n}.pt", weights_only=True) for n in "bc")
-    assert b["training"]["losses"] == c["training"]["losses"]
-    for key, value in b["state_dict"].items():
-        torch.testing.assert_close(c["state_dict"][key], value, rtol=0, atol=0)
-    with caplog.at_level("WARNING"):  # another lr: the 4-step resume state is not used
-        info = pretrain(tmp_path / "c.pt", steps=1, **{**settings, "lr": 2e-3})
-    assert "other settings" in caplog.text and len(info["training"]["losses"]) == 1
+    assert not resume_path(tmp_path / "a.pt").exists()  # a finished run leaves no state to resume
 
 
-def test_pretraining_killed_after_a_mid_run_checkpoint_resumes_exactly(tmp_path, monkeypatch):
+def test_pretraining_killed_after_a_mid_run_checkpoint_resumes_exactly(tmp_path):
     """A crash between checkpoints resumes from the last one (its step, weights and generator state)."""
-    import pipeline.flow.flownet.pretrain as module
-
     settings = dict(variant="S", batch_size=2, lr=2e-4, size=(64, 64), n_pairs=3, seed=7, progress=False,
                     width=0.25)
     pretrain(tmp_path / "straight.pt", steps=5, **settings)
-    real, calls = module.multiscale_epe, []
-
-    def crash_in_step_4(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 4:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(module, "multiscale_epe", crash_in_step_4)
-    with pytest.raises(KeyboardInterrupt):
+    with pretraining_killed_in_step(4):
         pretrain(tmp_path / "killed.pt", steps=5, checkpoint_every=2, **settings)
     assert torch.load(resume_path(tmp_path / "killed.pt"), weights_only=True)["step"] == 2
-    monkeypatch.setattr(module, "multiscale_epe", real)
     pretrain(tmp_path / "killed.pt", steps=5, checkpoint_every=2, **settings)
     a, b = (torch.load(tmp_path / f"{n}.pt", weights_only=True) for n in ("straight", "killed"))
     assert a["training"]["losses"] == b["training"]["losses"]
@@ -356,7 +337,9 @@ def test_pretrain_records_width_and_restarts_for_another(tmp_path, caplog):
     info = pretrain(tmp_path / "n.pt", steps=1, **settings)
     assert info["layout"]["width"] == 0.125 and info["training"]["width"] == 0.125
     assert load_checkpoint(tmp_path / "n.pt")[0].conv1[0].out_channels == 8
+    with pretraining_killed_in_step(2):  # leaves a resume state of width 0.125 after step 1
+        pretrain(tmp_path / "n.pt", steps=2, checkpoint_every=1, **settings)
     with caplog.at_level("WARNING"):
-        info = pretrain(tmp_path / "n.pt", steps=2, **{**settings, "width": 0.25})  # resume state is width 0.125
+        info = pretrain(tmp_path / "n.pt", steps=2, **{**settings, "width": 0.25})
     assert "other settings" in caplog.text and "'width': 0.125" in caplog.text
     assert info["layout"]["width"] == 0.25 and len(info["training"]["losses"]) == 2

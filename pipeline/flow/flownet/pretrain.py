@@ -7,8 +7,9 @@ flow6), targets area-downsampled, Adam at a constant rate or on a cosine decay (
 Augmentation: photometric jitter and flips (with the flow sign changed). Resumable: the optimiser,
 step and RNG states and the count of extra pairs taken live in ``<out stem>.resume.pt``, beside the
 output (which DVC deletes before it reruns the stage), written atomically every ``checkpoint_every``
-steps and after the last. It stays after a finished run: a rerun with the same settings rewrites the
-same output, a constant-rate run given more steps continues, other settings start afresh. The final
+steps and after the last, and removed once the output is written: a crash resumes, but a finished
+run's state is never reused (DVC reruns the stage when its data or code changed, which the state's
+settings do not record: resuming a finished state would rewrite the old weights). The final
 model is the project checkpoint format (`checkpoints.make_checkpoint`, source "pretrained", clement
 normalisation).
 """
@@ -25,7 +26,7 @@ import torch.nn.functional as F
 
 from pipeline.datasets.synthetic.chairs import render_chairs_pair
 from pipeline.errors import InputError
-from pipeline.io import interactive, progress_bar, retain_freed_memory
+from pipeline.io import interactive, progress_bar, resume_path, retain_freed_memory
 from pipeline.schedule import learning_rate, set_learning_rate
 
 from . import default_device, infer_flow
@@ -139,11 +140,6 @@ class _Counted(Iterator[Pair]):
             next(self)
 
 
-def resume_path(out: Path) -> Path:
-    """Where the training state of ``out`` lives (optimiser, step, RNG states, loss history)."""
-    return out.with_name(out.stem + ".resume.pt")
-
-
 def pretrain(
     out: str | Path,
     variant: str = "S",
@@ -204,6 +200,7 @@ def pretrain(
     checkpoint = make_checkpoint(run.model.eval(), "pretrained",
                                  training={**settings, "steps": run.step, "losses": run.losses})
     save_checkpoint(out, checkpoint)
+    state_file.unlink(missing_ok=True)  # finished: a rerun (new data or code) must not rewrite these weights
     return checkpoint_info(checkpoint)
 
 
