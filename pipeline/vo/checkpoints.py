@@ -26,12 +26,12 @@ import torch
 
 from pipeline.errors import InputError
 from pipeline.geometry import Rotation
-from pipeline.io import atomic_path, load_torch, save_torch
+from pipeline.io import atomic_path, load_torch, resume_path, save_torch
 from pipeline.models import Arch, Encoding
 
 CHECKPOINT_FORMAT = "lsvo-checkpoint/1"
 CHECKPOINT_NAME = "model.pt"
-RESUME_NAME = "model.resume.pt"
+RESUME_NAME = resume_path(CHECKPOINT_NAME).name  # model.resume.pt: where a training in progress keeps its state
 LOG_NAME = "log.csv"
 
 
