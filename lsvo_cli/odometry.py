@@ -104,9 +104,10 @@ def evaluate_odometry(
     aggregate = aggregate_runs(list(results.values())) if len(runs) > 1 else None
     if aggregate:
         typer.echo("\n" + odometry_io.format_aggregate(aggregate))
-    if json_out:
-        odometry_io.write_evaluation(json_out, {"runs": results, "aggregate": aggregate} if aggregate
-                                     else results[labels[0]])
+    if json_out and aggregate:
+        odometry_io.write_runs(json_out, results, aggregate)
+    elif json_out:
+        odometry_io.write_evaluation(json_out, results[labels[0]])
     if devkit_out:
         from pipeline.evaluation.devkit_files import devkit_files, write_devkit_files
 

@@ -14,7 +14,8 @@ from pipeline import experiments
 from pipeline.config import Params
 from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_truth
 from pipeline.evaluation.kitti_metric import evaluate_sequences
-from pipeline.evaluation.odometry_io import EvaluationFailure, write_evaluation, write_failure
+from pipeline.evaluation.odometry_io import write_evaluation, write_failure
+from pipeline.evaluation.results import EvaluationFailure
 from pipeline.frames import FrameStore
 from pipeline.io import atomic_path, map_per_process
 from pipeline.references.status import STATUS_NAME, failed_runs, read_status
@@ -52,7 +53,7 @@ def _evaluate(job: tuple[Path, str, dict, Path], mode: str, fps: float) -> tuple
     evaluation = evaluate_sequences(read_trajectories(predictions, gt, variant), mode=mode, fps=fps,
                                     step=step_of(variant))
     write_evaluation(target, evaluation)
-    return evaluation["t_err_pct"], evaluation["r_err_deg_per_m"], evaluation["segments"]
+    return evaluation.t_err_pct, evaluation.r_err_deg_per_m, evaluation.segments
 
 
 def _fmt(value: float | None, digits: int) -> str:

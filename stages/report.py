@@ -9,8 +9,10 @@ from pathlib import Path
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_truth
-from pipeline.evaluation.odometry_io import EvaluationFailure, read_outcome
-from pipeline.evaluation.report import FAIL, RunResult, build_report
+from pipeline.evaluation.odometry_io import read_outcome
+from pipeline.evaluation.report import build_report
+from pipeline.evaluation.report_table import RunResult
+from pipeline.evaluation.results import EvaluationFailure
 from pipeline.io import sha256_file
 from pipeline.references.status import STATUS_NAME, read_status
 from pipeline.versions import library_versions
@@ -77,12 +79,10 @@ def run(params: Params) -> None:
     for item in experiments.scored(spec.name, train.flows, train.archs, train.seeds,
                                      params.baseline.scale == "gt"):
         outcome = read_outcome(item.evaluation)
-        if isinstance(outcome, EvaluationFailure):
-            results.append(RunResult(item.label, item.variant, FAIL, seed=item.seed))
-            continue
-        results.append(RunResult(item.label, item.variant, outcome,
-                                 read_trajectories(item.predictions, gt[item.variant], item.variant), seed=item.seed))
+        trajectories = ({} if isinstance(outcome, EvaluationFailure)
+                        else read_trajectories(item.predictions, gt[item.variant], item.variant))
+        results.append(RunResult(item.label, item.variant, outcome, trajectories, seed=item.seed))
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
                          f"LS-VO reproduction on {spec.name} ({params.profile} profile)",
-                         configuration(params, facts), histories(runs, facts))
+                         configuration(params, facts), histories(runs, facts), trained=runs)
     log.info("report: %s", ", ".join(str(p) for p in paths.values()))

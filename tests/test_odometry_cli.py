@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from lsvo_cli import app
 from pipeline.datasets.kitti import write_poses
 from pipeline.evaluation.odometry_io import read_evaluation
+from pipeline.evaluation.results import Alignment
 
 runner = CliRunner()
 
@@ -117,9 +118,9 @@ def test_single_run_json_and_table(tmp_path):
     assert lines[0].startswith("KITTI odometry: alignment scale; mode float64; 10 Hz, step 1")
     assert lines[-1].endswith("every number after alignment scale")
     evaluation = read_evaluation(tmp_path / "e.json")
-    assert evaluation["align"] == {"method": "scale", "frames": None, "origin": False}
-    assert evaluation["sequences"]["gt"]["alignment"]["scale"] == pytest.approx(0.4, rel=1e-12)
-    assert evaluation["t_err_pct"] == pytest.approx(0.0, abs=1e-9)
+    assert evaluation.settings.align == Alignment("scale", None, False)
+    assert evaluation.sequences["gt"].alignment.scale == pytest.approx(0.4, rel=1e-12)
+    assert evaluation.t_err_pct == pytest.approx(0.0, abs=1e-9)
 
 
 def test_several_runs(tmp_path):

@@ -58,7 +58,7 @@ def test_published_figure_in_stats_txt(reference, tmp_path):
     by_length = [line.split() for line in files["plot_error/avg_tl.txt"].splitlines()]
     assert [float(length) for length, _ in by_length] == list(km.LENGTHS_M)
     np.testing.assert_allclose([float(t) for _, t in by_length],
-                               [row["t_err_pct"] / 100 for row in detail.result["per_length"]], atol=5e-7)
+                               [row.t_err_pct / 100 for row in detail.result.per_length], atol=5e-7)
     assert len(files["plot_path/00_gt.txt"].splitlines()) == len(range(0, 4541, 3))
     write_devkit_files(tmp_path / "devkit", files)
     assert (tmp_path / "devkit" / "stats.txt").read_text() == "0.006997 0.000044\n"

@@ -13,6 +13,7 @@ from evo.tools import file_interface
 from pipeline.errors import InputError
 from pipeline.evaluation import kitti_metric as km
 from pipeline.evaluation.odometry_io import load_pairs
+from pipeline.evaluation.results import Alignment
 from pipeline.evaluation.trajectory import ALIGNMENTS, align_trajectory
 
 EVO_STATISTICS = ("rmse", "mean", "median", "std", "min", "max")
@@ -58,45 +59,45 @@ def evo_statistics(metric, data) -> dict:
 @pytest.mark.parametrize("method", ALIGNMENTS)
 def test_ate_and_rpe_equal_evo(results, evo_paths, method):
     data = evo_aligned(evo_paths, method)
-    ours = results[method]["sequences"]["00_gt"]
+    ours = results[method].sequences["00_gt"]
     ape = evo_statistics(metrics.APE(PoseRelation.translation_part), data)
-    assert ours["ate"]["count"] == 4541
+    assert ours.ate.count == 4541
     for key in EVO_STATISTICS:
-        assert ours["ate"][key] == pytest.approx(ape[key], abs=1e-9)
-    for block, delta, unit in (("frames", 1, Unit.frames), ("metres", 100.0, Unit.meters)):
-        for part, relation in (("t", PoseRelation.translation_part), ("r", PoseRelation.rotation_angle_deg)):
+        assert getattr(ours.ate, key) == pytest.approx(ape[key], abs=1e-9)
+    for block, delta, unit in ((ours.rpe.frames, 1, Unit.frames), (ours.rpe.metres, 100.0, Unit.meters)):
+        for part, relation in ((block.t, PoseRelation.translation_part), (block.r, PoseRelation.rotation_angle_deg)):
             rpe = evo_statistics(metrics.RPE(relation, delta, unit, pairs_from_reference=True), data)
             for key in EVO_STATISTICS:
-                assert ours["rpe"][block][part][key] == pytest.approx(rpe[key], abs=1e-9), (block, part, key)
-    assert ours["rpe"]["frames"]["t"]["count"] == 4540 and ours["rpe"]["metres"]["t"]["count"] == 37
+                assert getattr(part, key) == pytest.approx(rpe[key], abs=1e-9), (delta, relation, key)
+    assert ours.rpe.frames.t.count == 4540 and ours.rpe.metres.t.count == 37
     # One sequence: the pooled numbers are the sequence's.
-    assert results[method]["ate"] == ours["ate"] and results[method]["rpe"] == ours["rpe"]
+    assert results[method].ate == ours.ate and results[method].rpe == ours.rpe
 
 
 def test_measured_values(results):
     """The numbers quoted in the README (Evaluating your own trajectories)."""
     none, sim3 = results["none"], results["sim3"]
-    assert none["ate"]["rmse"] == pytest.approx(7.790289, abs=1e-6)
-    assert sim3["ate"]["rmse"] == pytest.approx(0.937709, abs=1e-6)
-    assert results["se3"]["ate"]["rmse"] == pytest.approx(1.303450, abs=1e-6)
-    assert none["rpe"]["frames"]["t"]["rmse"] == pytest.approx(0.028120, abs=1e-6)
-    assert none["rpe"]["metres"]["r"]["rmse"] == pytest.approx(0.809711, abs=1e-6)
-    assert sim3["sequences"]["00_gt"]["alignment"]["scale"] == pytest.approx(1.004698, abs=1e-6)
+    assert none.ate.rmse == pytest.approx(7.790289, abs=1e-6)
+    assert sim3.ate.rmse == pytest.approx(0.937709, abs=1e-6)
+    assert results["se3"].ate.rmse == pytest.approx(1.303450, abs=1e-6)
+    assert none.rpe.frames.t.rmse == pytest.approx(0.028120, abs=1e-6)
+    assert none.rpe.metres.r.rmse == pytest.approx(0.809711, abs=1e-6)
+    assert sim3.sequences["00_gt"].alignment.scale == pytest.approx(1.004698, abs=1e-6)
 
 
 def test_alignment_is_evos_umeyama(results, pairs):
     gt, est = pairs["00_gt"]
     rot, trans, scale = geometry.umeyama_alignment(est[:, :3, 3].T, gt[:, :3, 3].T, with_scale=True)
-    sim3 = results["sim3"]["sequences"]["00_gt"]["alignment"]
-    np.testing.assert_allclose(sim3["rotation"], rot, atol=1e-12)
-    np.testing.assert_allclose(sim3["translation"], trans, atol=1e-9)
-    assert sim3["scale"] == pytest.approx(scale, rel=1e-12)
-    only_scale = results["scale"]["sequences"]["00_gt"]["alignment"]
-    assert only_scale == {"scale": pytest.approx(scale, rel=1e-12), "rotation": np.eye(3).tolist(),
-                          "translation": [0.0, 0.0, 0.0]}
-    assert results["se3"]["sequences"]["00_gt"]["alignment"]["scale"] == 1.0
-    assert results["none"]["sequences"]["00_gt"]["alignment"]["scale"] == 1.0
-    assert results["sim3"]["align"] == {"method": "sim3", "frames": None, "origin": False}
+    sim3 = results["sim3"].sequences["00_gt"].alignment
+    np.testing.assert_allclose(sim3.rotation, rot, atol=1e-12)
+    np.testing.assert_allclose(sim3.translation, trans, atol=1e-9)
+    assert sim3.scale == pytest.approx(scale, rel=1e-12)
+    only_scale = results["scale"].sequences["00_gt"].alignment
+    assert only_scale.scale == pytest.approx(scale, rel=1e-12)
+    assert only_scale.rotation.tolist() == np.eye(3).tolist() and only_scale.translation.tolist() == [0.0, 0.0, 0.0]
+    assert results["se3"].sequences["00_gt"].alignment.scale == 1.0
+    assert results["none"].sequences["00_gt"].alignment.scale == 1.0
+    assert results["sim3"].settings.align == Alignment("sim3", None, False)
 
 
 @pytest.mark.parametrize(("method", "frames", "origin"), [("sim3", 200, False), ("se3", 50, False),
@@ -112,9 +113,9 @@ def test_aligned_poses_equal_evo(pairs, evo_paths, method, frames, origin):
 
 def test_align_frames_recorded_and_equal_evo(pairs, evo_paths):
     result = km.evaluate_sequences(pairs, align="sim3", align_frames=200)
-    assert result["align"] == {"method": "sim3", "frames": 200, "origin": False}
+    assert result.settings.align == Alignment("sim3", 200, False)
     ape = evo_statistics(metrics.APE(PoseRelation.translation_part), evo_aligned(evo_paths, "sim3", n=200))
-    assert result["ate"]["rmse"] == pytest.approx(ape["rmse"], abs=1e-9)
+    assert result.ate.rmse == pytest.approx(ape["rmse"], abs=1e-9)
     with pytest.raises(InputError, match="^sequence 00_gt: align frames 5000 is not within the 4541 poses$"):
         km.evaluate_sequences(pairs, align="sim3", align_frames=5000)
 
@@ -122,24 +123,25 @@ def test_align_frames_recorded_and_equal_evo(pairs, evo_paths):
 def test_kitti_metric_after_alignment(results):
     """Relative poses ignore a rigid motion of the whole estimate, not its scale: t/r move only with scale."""
     none = results["none"]
-    assert f"{none['t_err_pct']:.4f}" == "0.6997" and none["segments"] == 3283
-    assert results["se3"]["t_err_pct"] == pytest.approx(none["t_err_pct"], rel=1e-9)
-    assert results["se3"]["r_err_rad_per_m"] == pytest.approx(none["r_err_rad_per_m"], rel=1e-9)
-    assert results["sim3"]["t_err_pct"] == pytest.approx(results["scale"]["t_err_pct"], rel=1e-9)
-    assert results["sim3"]["t_err_pct"] == pytest.approx(0.627708, abs=1e-6)
+    assert f"{none.t_err_pct:.4f}" == "0.6997" and none.segments == 3283
+    assert results["se3"].t_err_pct == pytest.approx(none.t_err_pct, rel=1e-9)
+    assert results["se3"].r_err_rad_per_m == pytest.approx(none.r_err_rad_per_m, rel=1e-9)
+    assert results["sim3"].t_err_pct == pytest.approx(results["scale"].t_err_pct, rel=1e-9)
+    assert results["sim3"].t_err_pct == pytest.approx(0.627708, abs=1e-6)
 
 
 def test_report_fields_equal_evo(results, evo_paths):
     """The report's fixed numbers come from the estimate as given, whatever the alignment asked for."""
     for method in ALIGNMENTS:
         result = results[method]
-        for key, align in (("ate_unaligned_rmse_m", "none"), ("ate_se3_rmse_m", "se3"), ("ate_sim3_rmse_m", "sim3")):
+        for ours, align in ((result.ate_unaligned_rmse_m, "none"), (result.ate_se3_rmse_m, "se3"),
+                            (result.ate_sim3_rmse_m, "sim3")):
             ape = evo_statistics(metrics.APE(PoseRelation.translation_part), evo_aligned(evo_paths, align))
-            assert result[key] == pytest.approx(ape["rmse"], abs=1e-9), (method, key)
-        for key, relation in (("rpe_t_rmse_m", PoseRelation.translation_part),
-                              ("rpe_r_rmse_deg", PoseRelation.rotation_angle_deg)):
+            assert ours == pytest.approx(ape["rmse"], abs=1e-9), (method, align)
+        for ours, relation in ((result.rpe_t_rmse_m, PoseRelation.translation_part),
+                               (result.rpe_r_rmse_deg, PoseRelation.rotation_angle_deg)):
             rpe = evo_statistics(metrics.RPE(relation, 1, Unit.frames), evo_paths)
-            assert result[key] == pytest.approx(rpe["rmse"], abs=1e-9)
+            assert ours == pytest.approx(rpe["rmse"], abs=1e-9)
 
 
 def test_tum_files_read_by_evo(files, pairs, tmp_path, reference):
@@ -153,7 +155,7 @@ def test_tum_files_read_by_evo(files, pairs, tmp_path, reference):
     from_tum = load_pairs(tum["gt"], tum["est"])["00_gt.tum"]
     # Quaternions hold exact rotations; the files' rotations are orthonormal to about 1e-7.
     np.testing.assert_allclose(from_tum[1], pairs["00_gt"][1], atol=1e-6)
-    assert km.evaluate_sequences({"00": from_tum})["t_err_pct"] == pytest.approx(0.6997, abs=5e-5)
+    assert km.evaluate_sequences({"00": from_tum}).t_err_pct == pytest.approx(0.6997, abs=5e-5)
     lines = tum["est"].read_text().splitlines()
     shifted = lines[3].split()
     shifted[0] = f"{float(shifted[0]) + 0.05:.6f}"

@@ -8,6 +8,7 @@ from trajectories import straight, yaw
 
 from pipeline.errors import InputError
 from pipeline.evaluation import kitti_metric as km
+from pipeline.evaluation.results import Alignment, Errors, Settings
 from pipeline.evaluation.trajectory import align_trajectory
 
 
@@ -37,12 +38,12 @@ def test_scale_alignment_recovers_a_trajectory_scaled_by_2_5():
     est = gt.copy()
     est[:, :3, 3] *= 2.5  # a monocular method's arbitrary scale
     raw = km.evaluate_sequences({"00": (gt, est)})
-    assert raw["t_err_pct"] > 100.0  # 1.5 times each segment's chord
+    assert raw.t_err_pct > 100.0  # 1.5 times each segment's chord
     result = km.evaluate_sequences({"00": (gt, est)}, align="scale")
-    assert result["sequences"]["00"]["alignment"]["scale"] == pytest.approx(0.4, rel=1e-12)
-    assert result["t_err_pct"] == pytest.approx(0.0, abs=1e-10)
-    assert result["ate"]["rmse"] == pytest.approx(0.0, abs=1e-9)
-    assert result["rpe"]["frames"]["t"]["max"] == pytest.approx(0.0, abs=1e-9)
+    assert result.sequences["00"].alignment.scale == pytest.approx(0.4, rel=1e-12)
+    assert result.t_err_pct == pytest.approx(0.0, abs=1e-10)
+    assert result.ate.rmse == pytest.approx(0.0, abs=1e-9)
+    assert result.rpe.frames.t.max == pytest.approx(0.0, abs=1e-9)
 
 
 def test_sim3_alignment_undoes_a_similarity():
@@ -54,8 +55,8 @@ def test_sim3_alignment_undoes_a_similarity():
     np.testing.assert_allclose(found.rotation, yaw(np.array(-0.3)), atol=1e-12)
     np.testing.assert_allclose(found.apply(est), moved, atol=1e-12)
     se3 = km.evaluate_sequences({"00": (gt, est)}, align="se3")
-    assert se3["ate"]["rmse"] > 10.0 and se3["t_err_pct"] > 20.0  # a rigid fit leaves the 0.7 scale
-    assert km.evaluate_sequences({"00": (gt, est)}, align="sim3")["ate"]["rmse"] == pytest.approx(0.0, abs=1e-9)
+    assert se3.ate.rmse > 10.0 and se3.t_err_pct > 20.0  # a rigid fit leaves the 0.7 scale
+    assert km.evaluate_sequences({"00": (gt, est)}, align="sim3").ate.rmse == pytest.approx(0.0, abs=1e-9)
 
 
 def test_align_frames_fits_the_first_poses_only():
@@ -63,18 +64,18 @@ def test_align_frames_fits_the_first_poses_only():
     est = gt.copy()
     est[200:, :3, 3] += [0.0, 0.0, 30.0]  # a jump after frame 200
     first = km.evaluate_sequences({"00": (gt, est)}, align="se3", align_frames=200)
-    np.testing.assert_allclose(first["sequences"]["00"]["alignment"]["translation"], 0.0, atol=1e-9)
-    assert first["ate"]["max"] == pytest.approx(30.0, rel=1e-9) and first["ate"]["median"] == pytest.approx(30.0)
-    assert km.evaluate_sequences({"00": (gt, est)}, align="se3")["ate"]["max"] < 30.0
+    np.testing.assert_allclose(first.sequences["00"].alignment.translation, 0.0, atol=1e-9)
+    assert first.ate.max == pytest.approx(30.0, rel=1e-9) and first.ate.median == pytest.approx(30.0)
+    assert km.evaluate_sequences({"00": (gt, est)}, align="se3").ate.max < 30.0
 
 
 def test_origin_alignment_moves_the_first_pose_onto_the_ground_truth():
     gt = curve()
     est = similarity(gt, 1.0, 0.5, np.array([3.0, 0.0, 4.0]))
     result = km.evaluate_sequences({"00": (gt, est)}, align_origin=True)
-    assert result["align"] == {"method": "none", "frames": None, "origin": True}
-    assert result["ate"]["rmse"] == pytest.approx(0.0, abs=1e-9)
-    assert km.evaluate_sequences({"00": (gt, est)})["ate"]["rmse"] > 100.0
+    assert result.settings.align == Alignment("none", None, True)
+    assert result.ate.rmse == pytest.approx(0.0, abs=1e-9)
+    assert km.evaluate_sequences({"00": (gt, est)}).ate.rmse > 100.0
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
@@ -97,7 +98,7 @@ def test_degenerate_alignment_names_the_sequence():
     with pytest.raises(InputError, match="^sequence 07: sim3 alignment on 300 poses is degenerate"):
         km.evaluate_sequences({"07": (gt, est)}, align="sim3")
     result = km.evaluate_sequences({"07": (gt, est)})  # no alignment asked: the report's fits are None
-    assert result["ate_se3_rmse_m"] is None and result["ate_unaligned_rmse_m"] > 0
+    assert result.ate_se3_rmse_m is None and result.ate_unaligned_rmse_m > 0
 
 
 # ---- frame step, lengths, rates ----------------------------------------------------------------
@@ -122,7 +123,7 @@ def test_step_2_starts_a_segment_every_5_kept_frames():
     assert at_step.last[first_100].tolist() == [51]
     assert at_step.speed[first_100][0] == pytest.approx(100 / (0.2 * 52), rel=1e-15)
     result = km.evaluate_sequences({"00": (kept, kept)}, step=2)
-    assert result["step"] == 2 and result["segment_start_every"] == 5 and result["segments"] == 440
+    assert result.settings.step == 2 and result.settings.segment_start_every == 5 and result.segments == 440
 
 
 def test_speed_uses_fps_and_step():
@@ -139,15 +140,15 @@ def test_short_sequence_lengths():
     est = gt.copy()
     est[:, :3, 3] *= 1.05
     devkit = km.evaluate_sequences({"01": (gt, est)})
-    assert devkit["segments"] == 2 and devkit["per_length"] == []
+    assert devkit.segments == 2 and devkit.per_length == ()
     short = km.evaluate_sequences({"01": (gt, est)}, lengths=(10, 20, 40))
-    assert short["lengths_m"] == [10.0, 20.0, 40.0]
-    assert [row["length_m"] for row in short["per_length"]] == [10.0, 20.0, 40.0]
+    assert short.settings.lengths_m == (10.0, 20.0, 40.0)
+    assert [row.centre for row in short.per_length] == [10.0, 20.0, 40.0]
     # Starts 0, 10, ..., 110; a segment of L ends at a + L + 1 <= 119.
-    counts = {row["length_m"]: row["segments"] for row in short["per_length"]}
+    counts = {row.centre: row.segments for row in short.per_length}
     assert counts == {10.0: 11, 20.0: 10, 40.0: 8}
-    row_10 = short["per_length"][0]
-    assert row_10["t_err_pct"] == pytest.approx(5.0 * 11 / 10, rel=1e-12)  # 11 m travelled, 5 % of it, over 10 m
+    row_10 = short.per_length[0]
+    assert row_10.t_err_pct == pytest.approx(5.0 * 11 / 10, rel=1e-12)  # 11 m travelled, 5 % of it, over 10 m
 
 
 def test_settings_recorded():
@@ -155,21 +156,20 @@ def test_settings_recorded():
     result = km.evaluate_sequences({"00": (gt, gt)}, mode="devkit", fps=20.0, step=2, lengths=[50, 100],
                                    align="scale", align_frames=100, align_origin=True, rpe_delta_frames=5,
                                    rpe_delta_m=20.0)
-    assert {key: result[key] for key in ("mode", "fps", "step", "lengths_m", "segment_start_every", "align",
-                                         "rpe_delta_frames", "rpe_delta_m")} == {
-        "mode": "devkit", "fps": 20.0, "step": 2, "lengths_m": [50.0, 100.0], "segment_start_every": 5,
-        "align": {"method": "scale", "frames": 100, "origin": True}, "rpe_delta_frames": 5, "rpe_delta_m": 20.0}
-    assert result["rpe"]["frames"]["t"]["count"] == len(range(0, 400, 5)) - 1
+    assert result.settings == Settings(mode="devkit", fps=20.0, step=2, lengths_m=(50.0, 100.0), segment_start_every=5,
+                                       align=Alignment("scale", 100, True), rpe_delta_frames=5, rpe_delta_m=20.0)
+    assert result.rpe.frames.t.count == len(range(0, 400, 5)) - 1
 
 
-def test_backward_compatible_call():
-    """Existing callers pass (pairs, mode=, fps=) and read the same keys."""
+def test_positional_call_and_one_sequence():
+    """Callers pass (pairs, mode=, fps=); one sequence's errors are the pooled ones."""
     gt = curve()
     est = gt.copy()
     est[:, :3, 3] *= 1.03
     result = km.evaluate_sequences({"09": (gt, est)}, mode="devkit", fps=10.0)
-    for key in ("t_err_pct", "r_err_deg_per_m", "r_err_rad_per_m", "segments", "per_length", "per_speed",
-                "rpe_t_rmse_m", "rpe_r_rmse_deg", "ate_unaligned_rmse_m", "ate_se3_rmse_m", "ate_sim3_rmse_m"):
-        assert key in result and key in result["sequences"]["09"]
-    assert 2.5 < result["t_err_pct"] < 3.0  # 3 % of each chord, a little under its length
-    assert result["ate_sim3_rmse_m"] == pytest.approx(0.0, abs=1e-6)
+    sequence = result.sequences["09"]
+    assert isinstance(sequence, Errors) and sequence.per_length == result.per_length
+    assert (sequence.t_err_pct, sequence.ate, sequence.ate_sim3_rmse_m) == (result.t_err_pct, result.ate,
+                                                                            result.ate_sim3_rmse_m)
+    assert 2.5 < result.t_err_pct < 3.0  # 3 % of each chord, a little under its length
+    assert result.ate_sim3_rmse_m == pytest.approx(0.0, abs=1e-6)

@@ -8,13 +8,21 @@ import json
 import re
 import shutil
 import subprocess
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from trajectories import drive
 
 from pipeline.evaluation import kitti_metric as km
-from pipeline.evaluation.report import FAIL, METHODS, ONE_SEED, RunResult, build_report
+from pipeline.evaluation.claims import ONE_SEED, compare, paired_columns
+from pipeline.evaluation.report import build_report
+from pipeline.evaluation.report_table import METHODS, RunResult, over_seeds
+from pipeline.evaluation.results import EvaluationFailure
+from pipeline.experiments import runs
+
+LOST = EvaluationFailure("09_d1: too few inliers")
+TRAINED = runs(["bf", "flownet"], ["lsvo", "stvo"], [0])  # the learned columns of METHODS
 
 
 def estimate(poses: np.ndarray, factor: float, heading_noise: float = 0.0) -> np.ndarray:
@@ -42,11 +50,11 @@ def report(tmp_path_factory):
         evaluation = km.evaluate_sequences({"09": (gt, est), "10": (gt[:600], est[:600])})
         evaluations[method] = evaluation
         results.append(RunResult(method, "d1", evaluation, {"09": (gt, est)}))
-    results.append(RunResult("ST-VO (Flow)", "d1", FAIL))
+    results.append(RunResult("ST-VO (Flow)", "d1", LOST))
     results.append(RunResult("LS-VO (BF)", "d2blur", evaluations["geometric"]))
-    results.append(RunResult("geometric", "d2blur", FAIL))
+    results.append(RunResult("geometric", "d2blur", LOST))
     out = tmp_path_factory.mktemp("report")
-    paths = build_report(results, out, dataset="kitti", title="LS-VO on KITTI")
+    paths = build_report(results, out, dataset="kitti", title="LS-VO on KITTI", trained=TRAINED)
     return {"paths": paths, "out": out, "results": results, "evaluations": evaluations}
 
 
@@ -67,24 +75,24 @@ def main_table_rows(markdown: str) -> dict[str, list[str]]:
 def test_table_bold_fail_and_missing(report):
     segments, rows = main_table(report["paths"]["report.md"].read_text())
     assert list(rows) == ["d1", "d2", "d2 + blur"]
-    assert segments == {"d1": str(report["evaluations"]["geometric"]["segments"]), "d2": "–",
-                        "d2 + blur": str(report["evaluations"]["geometric"]["segments"])}
+    assert segments == {"d1": str(report["evaluations"]["geometric"].segments), "d2": "–",
+                        "d2 + blur": str(report["evaluations"]["geometric"].segments)}
     d1 = dict(zip(METHODS, rows["d1"]))
     evaluations = report["evaluations"]
-    assert min(evaluations, key=lambda m: evaluations[m]["t_err_pct"]) == "LS-VO (BF)"
-    assert min(evaluations, key=lambda m: evaluations[m]["r_err_deg_per_m"]) == "constant velocity"
+    assert min(evaluations, key=lambda m: evaluations[m].t_err_pct) == "LS-VO (BF)"
+    assert min(evaluations, key=lambda m: evaluations[m].r_err_deg_per_m) == "constant velocity"
     best_t, best_r = evaluations["LS-VO (BF)"], evaluations["constant velocity"]
-    assert d1["LS-VO (BF)"] == f"**{best_t['t_err_pct']:.2f}** / {best_t['r_err_deg_per_m']:.4f}"
-    assert d1["constant velocity"] == f"{best_r['t_err_pct']:.2f} / **{best_r['r_err_deg_per_m']:.4f}**"
+    assert d1["LS-VO (BF)"] == f"**{best_t.t_err_pct:.2f}** / {best_t.r_err_deg_per_m:.4f}"
+    assert d1["constant velocity"] == f"{best_r.t_err_pct:.2f} / **{best_r.r_err_deg_per_m:.4f}**"
     assert d1["ST-VO (Flow)"] == "fail" and d1["zero motion"] == "–"
     assert sum(cell.count("**") for cell in rows["d1"]) == 4  # one bold t, one bold r
     assert all(cell == "–" for cell in rows["d2"])
     blur = dict(zip(METHODS, rows["d2 + blur"]))
     only = report["evaluations"]["geometric"]  # the only result of the row is its best
     assert blur["geometric"] == "fail"
-    assert blur["LS-VO (BF)"] == f"**{only['t_err_pct']:.2f}** / **{only['r_err_deg_per_m']:.4f}**"
+    assert blur["LS-VO (BF)"] == f"**{only.t_err_pct:.2f}** / **{only.r_err_deg_per_m:.4f}**"
     html = report["paths"]["report.html"].read_text()
-    assert f"<b>{best_t['t_err_pct']:.2f}</b>" in html and '<td class="fail">fail</td>' in html
+    assert f"<b>{best_t.t_err_pct:.2f}</b>" in html and '<td class="fail">fail</td>' in html
 
 
 def test_html_is_self_contained(report):
@@ -105,20 +113,21 @@ def test_metrics_json_equals_inputs(report):
     assert "ST-VO (Flow)" not in metrics["d1"] and "geometric" not in metrics["d2 + blur"]
     for method, evaluation in report["evaluations"].items():
         entry = metrics["d1"][method]
-        assert entry == {k: evaluation[k] for k in ("t_err_pct", "r_err_deg_per_m", "segments")}
-    assert metrics["d2 + blur"]["LS-VO (BF)"]["t_err_pct"] == report["evaluations"]["geometric"]["t_err_pct"]
+        assert entry == {"t_err_pct": evaluation.t_err_pct, "r_err_deg_per_m": evaluation.r_err_deg_per_m,
+                         "segments": evaluation.segments}
+    assert metrics["d2 + blur"]["LS-VO (BF)"]["t_err_pct"] == report["evaluations"]["geometric"].t_err_pct
 
 
 def test_csv_rows(report):
-    for name, rows_key, x_key in (("errors_by_length.csv", "per_length", "length_m"),
-                                  ("errors_by_speed.csv", "per_speed", "speed_kmh")):
+    for name, axis, x_key in (("errors_by_length.csv", "length", "length_m"),
+                              ("errors_by_speed.csv", "speed", "speed_kmh")):
         with open(report["paths"][name], newline="") as handle:
             rows = list(csv.DictReader(handle))
-        runs = [r for r in report["results"] if r.evaluation != FAIL]
-        assert len(rows) == sum(len(r.evaluation[rows_key]) for r in runs) > 0
+        scored = [r for r in report["results"] if not r.failed]
+        assert len(rows) == sum(len(r.evaluation.rows(axis)) for r in scored) > 0
         first = next(r for r in rows if r["method"] == "LS-VO (BF)" and r["variant"] == "d1")
-        expected = report["evaluations"]["LS-VO (BF)"][rows_key][0]
-        assert float(first[x_key]) == expected[x_key] and float(first["t_err_pct"]) == expected["t_err_pct"]
+        expected = report["evaluations"]["LS-VO (BF)"].rows(axis)[0]
+        assert float(first[x_key]) == expected.centre and float(first["t_err_pct"]) == expected.t_err_pct
         assert set(rows[0]) == {"variant", "method", x_key, "segments", "t_err_pct", "r_err_deg_per_m"}
 
 
@@ -126,8 +135,8 @@ def test_per_sequence_table_and_duplicates(report, tmp_path):
     markdown = report["paths"]["report.md"].read_text()
     assert "## d1: per sequence" in markdown and "| 09 |" in markdown and "| 10 |" in markdown
     with pytest.raises(ValueError, match="two results"):
-        build_report([RunResult("geometric", "d1", FAIL), RunResult("geometric", "d1", FAIL)], tmp_path, "k", "t")
-    with pytest.raises(ValueError, match="evaluation dict"):
+        build_report([RunResult("geometric", "d1", LOST), RunResult("geometric", "d1", LOST)], tmp_path, "k", "t")
+    with pytest.raises(ValueError, match="must be an Evaluation or an EvaluationFailure"):
         build_report([RunResult("geometric", "d1", {"x": 1})], tmp_path, "k", "t")
 
 
@@ -155,17 +164,32 @@ def test_several_seeds_make_one_cell_with_mean_and_spread(report, tmp_path):
     evaluations = [km.evaluate_sequences({"09": (gt, estimate(gt, factor, 0.004))}) for factor in (1.01, 1.05)]
     results = [RunResult("LS-VO (BF)", "d1", e, seed=seed) for seed, e in enumerate(evaluations)]
     paths = build_report(results, tmp_path, "kitti", "seeds")
-    t = [e["t_err_pct"] for e in evaluations]
-    r = [e["r_err_deg_per_m"] for e in evaluations]
+    t = [e.t_err_pct for e in evaluations]
+    r = [e.r_err_deg_per_m for e in evaluations]
     mean, std = np.mean(t), np.std(t, ddof=1)
     cell = dict(zip(METHODS, main_table_rows(paths["report.md"].read_text())["d1"]))["LS-VO (BF)"]
     assert cell == f"**{mean:.2f}** ± {std:.2f} / **{np.mean(r):.4f}** ± {np.std(r, ddof=1):.4f}"
     metrics = json.loads(paths["metrics.json"].read_text())
     entry = metrics["d1"]["LS-VO (BF)"]
-    assert entry["seeds"] == 2 and entry["t_err_pct_per_seed"] == t and entry["segments"] == evaluations[0]["segments"]
+    assert entry["seeds"] == 2 and entry["t_err_pct_per_seed"] == t and entry["segments"] == evaluations[0].segments
     assert entry["t_err_pct"] == pytest.approx(mean) and entry["t_err_pct_std"] == pytest.approx(std)
     with pytest.raises(ValueError, match="two results .* seed 1"):
         build_report([*results, RunResult("LS-VO (BF)", "d1", evaluations[0], seed=1)], tmp_path, "k", "t")
+
+
+@pytest.fixture(scope="module")
+def one_run():
+    gt = drive(300)
+    return km.evaluate_sequences({"09": (gt, estimate(gt, 1.01))})
+
+
+def test_a_cell_over_seeds_is_the_mean_and_spread_of_each_number(one_run):
+    cell = over_seeds([replace(one_run, t_err_pct=t, rpe_t_rmse_m=e) for t, e in ((1.0, 0.5), (2.0, 1.5), (3.0, None))])
+    assert (cell.segments, cell.seeds, cell.t_err_pct, cell.t_seeds.std) == (one_run.segments, 3, 2.0, 1.0)
+    assert cell.t_seeds.values == (1.0, 2.0, 3.0) and cell.r_err_deg_per_m == pytest.approx(one_run.r_err_deg_per_m)
+    assert cell.secondary[0] is None and cell.secondary[2] == pytest.approx(one_run.ate_unaligned_rmse_m)
+    single = over_seeds([one_run])
+    assert single.seeds == 1 and single.t_seeds is None and single.t_err_pct == one_run.t_err_pct
 
 
 @pytest.mark.parametrize("a_seeds, b_seeds, verdict", [
@@ -175,17 +199,15 @@ def test_several_seeds_make_one_cell_with_mean_and_spread(report, tmp_path):
     ([0.1, 1.95, 1.95], [2.0, 2.0, 2.0], "within the spread of"),  # every seed agrees, gap 0.67 < std 1.07
     ([1.0], [2.0], "cannot rank"),
 ])
-def test_ranking_rule(a_seeds, b_seeds, verdict):
-    from pipeline.evaluation.report import _over_seeds, compare
-
+def test_ranking_rule(a_seeds, b_seeds, verdict, one_run):
     def cell(values):
-        entries = [{"t_err_pct": v, "r_err_deg_per_m": 0.01, "segments": 10} for v in values]
-        return entries[0] if len(entries) == 1 else _over_seeds(entries)
+        return over_seeds([replace(one_run, t_err_pct=v) for v in values])
 
     assert compare(cell(a_seeds), cell(b_seeds)) == verdict
-    reference = {"t_err_pct": 50.0, "r_err_deg_per_m": 0.1, "segments": 10}
+    reference = cell([50.0])
     assert compare(cell([1.0, 1.1]), reference, b_reference=True) == "ahead of"
     assert compare(cell([1.0]), reference, b_reference=True) == "cannot rank"
+    assert compare(cell([1.0, 1.1]), LOST) == compare(cell([1.0, 1.1]), cell([None, None])) == "cannot rank"
 
 
 def test_report_states_configuration_and_claims(tmp_path):
@@ -194,7 +216,8 @@ def test_report_states_configuration_and_claims(tmp_path):
                RunResult("ST-VO (BF)", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 1.05))}), seed=0),
                RunResult("constant velocity", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 1.3))}))]
     paths = build_report(results, tmp_path, "kitti", "t", configuration={"profile": "quick", "seeds": [0],
-                                                                        "versions": {"torch": "2.13.0"}})
+                                                                        "versions": {"torch": "2.13.0"}},
+                         trained=TRAINED)
     markdown = paths["report.md"].read_text()
     assert "- profile: quick" in markdown and "- versions.torch: 2.13.0" in markdown
     # the answer first: headline table, then the verdicts (one sentence for one seed), configuration last
@@ -219,7 +242,7 @@ def test_verdicts_lead_with_the_papers_claims_and_summarise_the_references(tmp_p
                for label, factor in (("LS-VO (BF)", 1.01), ("ST-VO (BF)", 1.05)) for seed in (0, 1, 2)]
     results += [RunResult("zero motion", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 0.01))})),
                 RunResult("constant velocity", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, constant_factor))}))]
-    paths = build_report(results, tmp_path, "kitti", "t")
+    paths = build_report(results, tmp_path, "kitti", "t", trained=TRAINED)
     markdown = paths["report.md"].read_text()
     claims = markdown.split("## The paper's claims")[1].split("\n## ")[0]
     lines = [line for line in claims.splitlines() if line.startswith("- ")]
@@ -240,3 +263,21 @@ def test_training_curves(tmp_path):
                          tmp_path, "kitti", "t", histories={"d1": {"LS-VO (BF) s0": rows}, "d1d3": {}})
     html = paths["report.html"].read_text()
     assert html.count("<figure><img alt=\"pose loss per epoch, training on d1") == 1 and "<h2>Training curves</h2>" in html
+
+
+def test_claims_pair_the_columns_of_the_runs_of_one_flow(tmp_path):
+    """LS-VO pairs with the ST-VO run of its flow (from the runs, not the labels); only the runs' columns
+    are learned: a reference column, however labelled, is not compared with the trivial references."""
+    assert paired_columns(runs(["bf", "dis"], ["stvo", "lsvo"], [0, 1])) == {"LS-VO (BF)": "ST-VO (BF)",
+                                                                          "LS-VO (DIS)": "ST-VO (DIS)"}
+    assert paired_columns(runs(["bf"], ["lsvo"], [0])) == {}
+    gt = drive()
+    results = [RunResult(label, "d1", km.evaluate_sequences({"09": (gt, estimate(gt, f + 0.002 * seed))}), seed=seed)
+               for label, f in (("LS-VO (DIS)", 1.01), ("ST-VO (DIS)", 1.05)) for seed in (0, 1)]
+    results += [RunResult("geometric (GT scale)", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 1.02))})),
+                RunResult("zero motion", "d1", km.evaluate_sequences({"09": (gt, estimate(gt, 0.01))}))]
+    claims = json.loads(build_report(results, tmp_path, "kitti", "t", trained=runs(["dis"], ["lsvo", "stvo"], [0, 1]))
+                        ["metrics.json"].read_text())["claims"]
+    assert [claim.split(" (t ")[0] for claim in claims] == [
+        "d1: LS-VO (DIS) ahead of ST-VO (DIS)", "d1: LS-VO (DIS) ahead of zero motion",
+        "d1: ST-VO (DIS) ahead of zero motion"]  # columns beyond METHODS in the order seen

@@ -1,13 +1,14 @@
 """Mean and spread of several runs' evaluations: repeated `--est` runs, or training seeds.
 
-Input: a sequence of R evaluation dicts (``kitti_metric.evaluate_sequences``' return value or its
-JSON), all made with the same settings (``SETTINGS`` keys equal).
+Input: a sequence of R ``results.Evaluation`` (``kitti_metric.evaluate_sequences``' return value),
+all made with the same ``Settings``.
 
-Scalar metrics are the numeric leaves of an evaluation (or of one of its ``sequences`` entries),
-named by their dotted path: ``t_err_pct``, ``r_err_deg_per_m``, ``segments``, ``ate.rmse``,
-``rpe.frames.t.rmse``, ``rpe.metres.r.median``, ``sequence_mean.t_err_pct``, ``ate_sim3_rmse_m``, ...
-Lists (per-length and per-speed rows), strings, the settings and the per-sequence ``alignment``
-record are not metrics.
+Scalar metrics are the numeric leaves of an evaluation (or of one of its sequences' errors), named
+by their dotted path of fields, as in its JSON: ``t_err_pct``, ``r_err_deg_per_m``, ``segments``,
+``ate.rmse``, ``rpe.frames.t.rmse``, ``rpe.metres.r.median``, ``sequence_mean.t_err_pct``,
+``ate_sim3_rmse_m``, ``projected_rotations``, ... Rows (per length and per speed), the settings, the
+sequences of an evaluation and a sequence's alignment (``NOT_METRICS``), and the count of sequences
+behind the sequence mean (``results.NOT_A_METRIC``) are not metrics.
 
 For each metric with values ``x_1..x_R`` (None where a run has no value, e.g. a sequence under
 100 m or one a run lacks), over the n values present:
@@ -21,65 +22,58 @@ For each metric with values ``x_1..x_R`` (None where a run has no value, e.g. a 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
+from dataclasses import fields, is_dataclass
 
-SETTINGS: tuple[str, ...] = ("mode", "fps", "step", "lengths_m", "segment_start_every", "align", "rpe_delta_frames",
-                             "rpe_delta_m")
-NOT_METRICS: tuple[str, ...] = (*SETTINGS, "sequences", "alignment")
+from pipeline.evaluation.results import Aggregate, Errors, Evaluation, Settings, Spread
+from pipeline.evaluation.trajectory import Similarity
+
+NOT_METRICS: tuple[type, ...] = (Settings, Similarity)  # records of how a run was scored, not of how well
 DDOF = 1
 
 
-def scalar_metrics(entry: Mapping, prefix: str = "") -> dict[str, float]:
-    """Numeric leaves of an evaluation (or sequence entry) by dotted path, None leaves kept.
+def scalar_metrics(record: object, prefix: str = "") -> dict[str, float | None]:
+    """Numeric leaves of a record (an Evaluation, a sequence's errors, ...) by dotted path, None leaves kept.
 
-    e.g. {"t_err_pct": 0.70, "ate": {"rmse": 7.8}} -> {"t_err_pct": 0.70, "ate.rmse": 7.8}.
+    e.g. an Evaluation -> {"segments": 498, "t_err_pct": 0.70, ..., "ate.count": 2100, "ate.rmse": 7.8, ...}.
     """
     out: dict = {}
-    for key, value in entry.items():
-        if key in NOT_METRICS:
-            continue
-        if isinstance(value, Mapping):
-            out |= scalar_metrics(value, f"{prefix}{key}.")
+    for name, value in ((f.name, getattr(record, f.name)) for f in fields(record) if f.metadata.get("metric", True)):
+        if is_dataclass(value) and not isinstance(value, NOT_METRICS):
+            out |= scalar_metrics(value, f"{prefix}{name}.")
         elif value is None or (isinstance(value, (int, float)) and not isinstance(value, bool)):
-            out[prefix + key] = value
+            out[prefix + name] = value
     return out
 
 
-def spread(values: Sequence[float | None]) -> dict:
-    """Values of one metric over the runs -> {"mean", "std" (ddof 1), "n", "values"}; see the module docstring."""
+def spread(values: Sequence[float | None]) -> Spread:
+    """Values of one metric over the runs -> their Spread; see the module docstring."""
     present = [float(v) for v in values if v is not None]
     n = len(present)
     mean = sum(present) / n if n else None
     std = math.sqrt(sum((v - mean) ** 2 for v in present) / (n - DDOF)) if n > DDOF else None
-    return {"mean": mean, "std": std, "n": n, "values": list(values)}
+    return Spread(mean, std, n, tuple(values))
 
 
-def _table(entries: Sequence[Mapping]) -> dict[str, dict]:
-    metrics = [scalar_metrics(entry) for entry in entries]
+def _table(entries: Sequence[Errors | None]) -> dict[str, Spread]:
+    metrics = [scalar_metrics(entry) if entry is not None else {} for entry in entries]
     keys = list(dict.fromkeys(key for m in metrics for key in m))
     return {key: spread([m.get(key) for m in metrics]) for key in keys}
 
 
-def aggregate_runs(evaluations: Sequence[Mapping]) -> dict:
+def aggregate_runs(evaluations: Sequence[Evaluation]) -> Aggregate:
     """Mean ± std of every scalar metric over R runs' evaluations, run-level and per sequence.
 
-    Returns {"runs": R, "ddof": 1, "settings": {SETTINGS of the runs}, "metrics": {path: spread},
-    "sequences": {name: {path: spread}}} with spread = {"mean", "std", "n", "values"} (see
-    ``spread``); "metrics" holds the run-level numbers (pooled over all segments, ``ate.*``,
-    ``sequence_mean.*``, ...), "sequences" the union of all runs' sequences, sorted. ValueError for
-    no runs or runs evaluated with different settings.
+    "sequences" holds the union of all runs' sequences, sorted. ValueError for no runs or runs
+    evaluated with different settings (naming the settings that differ).
     """
     if not evaluations:
         raise ValueError("no evaluations to aggregate")
-    settings = [{key: e.get(key) for key in SETTINGS} for e in evaluations]
-    if any(s != settings[0] for s in settings):
-        differing = sorted({key for s in settings for key in SETTINGS if s[key] != settings[0][key]})
+    settings = evaluations[0].settings
+    differing = sorted({f.name for e in evaluations for f in fields(Settings)
+                        if getattr(e.settings, f.name) != getattr(settings, f.name)})
+    if differing:
         raise ValueError(f"runs evaluated with different settings: {', '.join(differing)}")
-    names = sorted({name for e in evaluations for name in e.get("sequences", {})})
-    return {
-        "runs": len(evaluations),
-        "ddof": DDOF,
-        "settings": settings[0],
-        "metrics": _table(evaluations),
-        "sequences": {name: _table([e.get("sequences", {}).get(name, {}) for e in evaluations]) for name in names},
-    }
+    names = sorted({name for e in evaluations for name in e.sequences})
+    return Aggregate(len(evaluations), DDOF, settings, _table(evaluations),
+                     {name: _table([e.sequences.get(name) for e in evaluations]) for name in names})

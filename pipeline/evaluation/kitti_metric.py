@@ -10,7 +10,7 @@ alignment, 10 Hz, a segment start every 10th frame, lengths 100, 200, ..., 800 m
 * Error pose ``E = inv(inv(Est_a) Est_b) @ (inv(GT_a) GT_b)``;
   ``r = acos(clamp((trace(R_E) - 1) / 2, -1, 1)) / L`` (rad/m), ``t = ||t_E|| / L`` (m/m).
 * Speed ``v = L / (dt (b - a + 1))`` with ``dt = step / fps`` (the devkit hard-codes 0.1 s).
-* Headline numbers, two averages, both in the result and labelled there:
+* Headline numbers, two averages, both in the result (``results.Evaluation``):
   *pooled*: plain mean over all segments of all sequences (the devkit's, the top-level
   ``t_err_pct`` / ``r_err_*``); *sequence mean*: mean over sequences of each sequence's pooled error
   (``sequence_mean``; sequences without a segment left out). Per-length rows (``|len - L| < 1``) and
@@ -34,13 +34,12 @@ Two arithmetic modes for the KITTI metric:
 Alignment (``align``: none | scale | se3 | sim3, on the first ``align_frames`` poses, then
 optionally ``align_origin``; see ``pipeline.evaluation.trajectory``) is applied to the estimate of
 each sequence alone, before every metric: KITTI t/r, ATE and RPE. It is recorded in the result
-(``align``) and the similarity applied per sequence (``sequences[name]["alignment"]``).
+(``settings.align``) and the similarity applied per sequence (``sequences[name].alignment``).
 
 ATE and RPE (always float64, computed by evo; ``pipeline.evaluation.trajectory``): ``ate`` and
-``rpe`` = {"frames": RPE at ``rpe_delta_frames`` frames, "metres": at ``rpe_delta_m`` metres of
-ground-truth path}, each {"t": stats (m), "r": stats (deg)}; stats =
-``trajectory.error_statistics`` (count, rmse, mean, median, std, min, max). Pooled entries use the
-errors of all sequences together.
+``rpe`` (``frames``: RPE at ``rpe_delta_frames`` frames, ``metres``: at ``rpe_delta_m`` metres of
+ground-truth path), each t: statistics (m), r: statistics (deg) (``trajectory.error_statistics``:
+count, rmse, mean, median, std, min, max). Pooled entries use the errors of all sequences together.
 
 The report's fixed secondary numbers (``frame_errors`` / ``secondary_metrics``, float64, from the
 estimate as given, whatever ``align`` is): RMSE of the relative pose errors of consecutive poses
@@ -59,6 +58,18 @@ from typing import Literal
 import numpy as np
 
 from pipeline.errors import InputError
+from pipeline.evaluation.results import (
+    Alignment,
+    BinErrors,
+    Errors,
+    Evaluation,
+    KittiErrors,
+    RelativeErrors,
+    Rpe,
+    SequenceErrors,
+    SequenceMean,
+    Settings,
+)
 from pipeline.evaluation.trajectory import (
     Method,
     align_trajectory,
@@ -77,8 +88,6 @@ SPEEDS_MPS: tuple[float, ...] = tuple(float(s) for s in range(2, 25, 2))
 STEP_FRAMES = 10
 MIN_SEGMENTS = 3
 RAD_TO_DEG = 180.0 / math.pi
-POOLED = "pooled: mean over all segments of all sequences (the devkit's average)"
-SEQUENCE_MEAN = "mean over sequences of each sequence's pooled error (sequences without segments left out)"
 
 Bin = tuple[float, int, float, float]  # (bin centre, segments, mean t (m/m), mean r (rad/m))
 
@@ -104,14 +113,14 @@ class SegmentErrors:
 
 
 @dataclass(frozen=True)
-class Evaluation:
+class Detailed:
     """Everything ``evaluate_detailed`` computed.
 
-    result: the JSON-able dict (``evaluate_sequences``' return value); aligned: {name: (gt (N, 4, 4),
+    result: the Evaluation (``evaluate_sequences``' return value); aligned: {name: (gt (N, 4, 4),
     aligned estimate (N, 4, 4))}; segments: {name: SegmentErrors} (the devkit's per-segment rows).
     """
 
-    result: dict
+    result: Evaluation
     aligned: dict[str, tuple[np.ndarray, np.ndarray]]
     segments: dict[str, SegmentErrors]
 
@@ -259,40 +268,35 @@ def speed_bins(errors: SegmentErrors) -> list[Bin]:
     return _bins(errors, errors.speed, SPEEDS_MPS, 2.0)
 
 
-def _bin_row(segments: int, t: float, r: float) -> dict:
-    return {"segments": segments, "t_err_pct": 100.0 * t, "r_err_deg_per_m": RAD_TO_DEG * r}
+def _bin_row(centre: float, segments: int, t: float, r: float) -> BinErrors:
+    return BinErrors(centre, segments, 100.0 * t, RAD_TO_DEG * r)
 
 
-def summarize(*errors: SegmentErrors, lengths: Sequence[float] = LENGTHS_M) -> dict:
+def summarize(*errors: SegmentErrors, lengths: Sequence[float] = LENGTHS_M) -> KittiErrors:
     """Pool segment errors (in the given order) into the KITTI summary.
 
-    Returns {"segments", "t_err_pct", "r_err_deg_per_m", "r_err_rad_per_m", "per_length": [...],
-    "per_speed": [...]}: t_err_pct = 100 mean(t_err), r_err_* = mean(r_err) in deg/m and rad/m;
-    per_length rows {"length_m", "segments", "t_err_pct", "r_err_deg_per_m"} (``length_bins``),
-    per_speed rows {"speed_kmh", ...} (``speed_bins``, speed_kmh = 3.6 s); rows with under 3
-    segments are left out. No segment at all: the means are None.
+    t_err_pct = 100 mean(t_err), r_err_* = mean(r_err) in deg/m and rad/m; per_length rows
+    (``length_bins``, centre in m), per_speed rows (``speed_bins``, centre in km/h = 3.6 m/s); rows
+    with under 3 segments are left out. No segment at all: the means are None.
     """
     pooled = pool_segments(*errors)
-    out: dict = {"segments": len(pooled), "t_err_pct": None, "r_err_deg_per_m": None, "r_err_rad_per_m": None}
-    if len(pooled):
-        t, r = segment_means(pooled)
-        out.update(t_err_pct=100.0 * t, r_err_deg_per_m=RAD_TO_DEG * r, r_err_rad_per_m=r)
-    out["per_length"] = [{"length_m": length, **_bin_row(n, t, r)} for length, n, t, r in length_bins(pooled, lengths)]
-    out["per_speed"] = [{"speed_kmh": 3.6 * speed, **_bin_row(n, t, r)} for speed, n, t, r in speed_bins(pooled)]
-    return out
+    t_mean, r_mean = segment_means(pooled) if len(pooled) else (None, None)
+    return KittiErrors(
+        len(pooled), None if t_mean is None else 100.0 * t_mean, None if r_mean is None else RAD_TO_DEG * r_mean,
+        r_mean, tuple(_bin_row(length, n, t, r) for length, n, t, r in length_bins(pooled, lengths)),
+        tuple(_bin_row(3.6 * speed, n, t, r) for speed, n, t, r in speed_bins(pooled)))
 
 
-def sequence_mean(entries: Sequence[Mapping]) -> dict:
-    """Mean of per-sequence KITTI errors (summarize dicts), sequences without segments left out.
+def sequence_mean(entries: Sequence[KittiErrors]) -> SequenceMean:
+    """Mean of per-sequence KITTI errors, sequences without segments left out: each the plain float64
+    mean of the k per-sequence values (None for k = 0)."""
+    scored = [entry for entry in entries if entry.segments]
 
-    Returns {"average": SEQUENCE_MEAN, "sequences": k, "t_err_pct", "r_err_deg_per_m",
-    "r_err_rad_per_m"}: each the plain float64 mean of the k per-sequence values (None for k = 0).
-    """
-    scored = [entry for entry in entries if entry["segments"]]
-    out: dict = {"average": SEQUENCE_MEAN, "sequences": len(scored)}
-    for key in ("t_err_pct", "r_err_deg_per_m", "r_err_rad_per_m"):
-        out[key] = float(np.mean([entry[key] for entry in scored])) if scored else None
-    return out
+    def mean(values: list[float]) -> float | None:
+        return float(np.mean(values)) if values else None
+
+    return SequenceMean(len(scored), mean([e.t_err_pct for e in scored]), mean([e.r_err_deg_per_m for e in scored]),
+                        mean([e.r_err_rad_per_m for e in scored]))
 
 
 def relative_pose_errors(gt: np.ndarray, est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -315,7 +319,8 @@ def _aligned_ate(gt: np.ndarray, est: np.ndarray, method: Method) -> np.ndarray:
 def frame_errors(
     gt: np.ndarray, est: np.ndarray, consecutive: tuple[np.ndarray, np.ndarray] | None = None
 ) -> dict[str, np.ndarray]:
-    """Float64 per-frame errors of one sequence behind the report's secondary numbers, keyed by their name.
+    """Float64 per-frame errors of one sequence behind the report's secondary numbers, keyed by their
+    field of ``results.Errors``.
 
     rpe_t_rmse_m / rpe_r_rmse_deg: relative pose errors of consecutive poses (N-1,) (`consecutive`:
     ``rpe_errors(gt, est, 1, "frames")`` already computed, evo's rotation angles are slow);
@@ -350,19 +355,16 @@ class _Sequence:
     report: dict[str, np.ndarray]
 
 
-def _metrics(parts: Sequence[_Sequence], lengths: Sequence[float]) -> dict:
+def _metrics(parts: Sequence[_Sequence], lengths: Sequence[float]) -> Errors:
     """Summary of one or several sequences' errors, pooled (segments, poses and pairs together)."""
-    def rpe(key: str) -> dict:
+    def rpe(key: str) -> RelativeErrors:
         pairs = [getattr(p, key) for p in parts]
-        return {"t": error_statistics(np.concatenate([t for t, _ in pairs])),
-                "r": error_statistics(np.concatenate([r for _, r in pairs]))}
+        return RelativeErrors(error_statistics(np.concatenate([t for t, _ in pairs])),
+                              error_statistics(np.concatenate([r for _, r in pairs])))
 
-    return {
-        **summarize(*(p.segments for p in parts), lengths=lengths),
-        "ate": error_statistics(np.concatenate([p.ate for p in parts])),
-        "rpe": {"frames": rpe("rpe_frames"), "metres": rpe("rpe_metres")},
-        **secondary_metrics(*(p.report for p in parts)),
-    }
+    return Errors(**vars(summarize(*(p.segments for p in parts), lengths=lengths)),
+                  ate=error_statistics(np.concatenate([p.ate for p in parts])),
+                  rpe=Rpe(rpe("rpe_frames"), rpe("rpe_metres")), **secondary_metrics(*(p.report for p in parts)))
 
 
 def evaluate_detailed(
@@ -377,8 +379,8 @@ def evaluate_detailed(
     align_origin: bool = False,
     rpe_delta_frames: int = 1,
     rpe_delta_m: float = 100.0,
-) -> Evaluation:
-    """Evaluate {name: (gt (N, 3|4, 4), est (N, 3|4, 4))}; returns the result dict, aligned poses and segments.
+) -> Detailed:
+    """Evaluate {name: (gt (N, 3|4, 4), est (N, 3|4, 4))}; returns the Evaluation, aligned poses and segments.
 
     Sequences are pooled in sorted name order (the devkit's 00..21). Arguments: see
     ``evaluate_sequences``. InputError (naming the sequence) for bad poses, ValueError for bad arguments.
@@ -403,20 +405,17 @@ def evaluate_detailed(
         except InputError as error:
             raise InputError(f"sequence {name}: {error}") from None
         aligned[name] = (gt, moved)
-        entries[name] = {**_metrics([parts[name]], lengths), "alignment": similarity.as_dict(),
-                         "projected_rotations": projected_rotations(gt) + projected_rotations(moved)}
-    result = {
-        "mode": mode, "fps": fps, "step": step, "lengths_m": list(lengths), "segment_start_every": spacing,
-        "align": {"method": align, "frames": align_frames, "origin": align_origin},
-        "rpe_delta_frames": rpe_delta_frames, "rpe_delta_m": rpe_delta_m,
-        "average": POOLED, **_metrics(list(parts.values()), lengths),
-        "sequence_mean": sequence_mean(list(entries.values())), "sequences": entries,
-    }
-    return Evaluation(result, aligned, {name: part.segments for name, part in parts.items()})
+        entries[name] = SequenceErrors(**vars(_metrics([parts[name]], lengths)), alignment=similarity,
+                                       projected_rotations=projected_rotations(gt) + projected_rotations(moved))
+    settings = Settings(mode, fps, step, lengths, spacing, Alignment(align, align_frames, align_origin),
+                        rpe_delta_frames, rpe_delta_m)
+    result = Evaluation(**vars(_metrics(list(parts.values()), lengths)), settings=settings,
+                        sequence_mean=sequence_mean(list(entries.values())), sequences=entries)
+    return Detailed(result, aligned, {name: part.segments for name, part in parts.items()})
 
 
 def evaluate_sequences(pairs: Mapping[str, tuple[np.ndarray, np.ndarray]], mode: Mode = "float64",
-                       fps: float = 10.0, **options) -> dict:
+                       fps: float = 10.0, **options) -> Evaluation:
     """Evaluate {name: (gt, est)} trajectories (N, 3|4, 4); pooled in sorted name order (the devkit's 00..21).
 
     `evaluate_detailed`'s result; options are its keywords. mode: float64 | devkit (KITTI metric
@@ -425,12 +424,9 @@ def evaluate_sequences(pairs: Mapping[str, tuple[np.ndarray, np.ndarray]], mode:
     nominal segment lengths (m); align / align_frames / align_origin: alignment of each estimate
     (``trajectory.align_trajectory``), before every metric; rpe_delta_frames / rpe_delta_m: RPE deltas.
 
-    Returns {"mode", "fps", "step", "lengths_m", "segment_start_every", "align": {"method", "frames",
-    "origin"}, "rpe_delta_frames", "rpe_delta_m", "average" (label of the pooled numbers),
-    "segments", "t_err_pct", "r_err_deg_per_m", "r_err_rad_per_m", "per_length", "per_speed"
-    (summarize, pooled over all segments), "ate", "rpe": {"frames", "metres"}, the report's
-    secondary metrics, "sequence_mean" (sequence_mean), "sequences": {name: {the same metric fields,
-    "alignment": Similarity.as_dict(), "projected_rotations"}}}. A sequence under the shortest
-    length has segments 0 and None means.
+    Returns a ``results.Evaluation``: the settings, the errors pooled over all segments, poses and
+    pairs (KITTI t/r with per-length and per-speed rows, ATE, RPE, the report's secondary numbers),
+    the sequence mean, and each sequence's errors with the similarity it was aligned by. A
+    sequence under the shortest length has segments 0 and None means.
     """
     return evaluate_detailed(pairs, mode, fps, **options).result

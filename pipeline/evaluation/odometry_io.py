@@ -1,4 +1,5 @@
-"""Files and tables of the odometry evaluation: pose files in, evaluation JSON and terminal tables out.
+"""Files and tables of the odometry evaluation: pose files in; evaluation JSON (the one writer and reader of
+the ``results`` records: `evaluation_json` tells the format) and terminal tables out.
 
 Pose files are KITTI (12 numbers a line: the row-major 3x4 camera-to-world ``[R | t]``; read by
 ``pipeline.datasets.kitti.read_poses``) or TUM (8 numbers a line: ``timestamp x y z qx qy qz qw``,
@@ -13,13 +14,27 @@ from __future__ import annotations
 import glob
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import fields, is_dataclass
+from functools import cache
+from itertools import zip_longest
 from pathlib import Path
+from types import UnionType
+from typing import get_args, get_origin, get_type_hints
 
 import numpy as np
 
 from pipeline.datasets.kitti import read_poses
 from pipeline.errors import InputError
+from pipeline.evaluation.results import (
+    CENTRES,
+    Aggregate,
+    Alignment,
+    Errors,
+    Evaluation,
+    EvaluationFailure,
+    Settings,
+    Spread,
+)
 from pipeline.evaluation.trajectory import first_non_rigid
 from pipeline.io import atomic_path
 
@@ -140,27 +155,29 @@ def load_pairs(gt: Path, est: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return pairs
 
 
-def write_evaluation(path: Path, evaluation: dict) -> None:
-    """Write an evaluation dict as JSON, atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(evaluation, indent=2) + "\n")
+POOLED = "pooled: mean over all segments of all sequences (the devkit's average)"
+SEQUENCE_MEAN = "mean over sequences of each sequence's pooled error (sequences without segments left out)"
+ROW_CENTRES = {"per_length": CENTRES["length"], "per_speed": CENTRES["speed"]}  # a row's centre, by its list
 
 
-@dataclass(frozen=True)
-class EvaluationFailure:
-    """What the evaluation of a method that wrote no trajectory holds (the geometric VO lost track on
-    some test group): why, per group. The tables show it as "fail", as the paper's do."""
+def write_evaluation(path: Path, evaluation: Evaluation) -> None:
+    """Write an evaluation as JSON (`evaluation_json`), atomically."""
+    _write_json(path, evaluation_json(evaluation), indent=2)
 
-    reason: str
+
+def write_runs(path: Path, evaluations: Mapping[str, Evaluation], aggregate: Aggregate) -> None:
+    """Write several runs' evaluations and their aggregate as JSON, atomically:
+    {"runs": {label: evaluation_json}, "aggregate": {"runs", "ddof", "settings", "metrics", "sequences"}}."""
+    _write_json(path, {"runs": {label: evaluation_json(e) for label, e in evaluations.items()},
+                       "aggregate": _to_json(aggregate)}, indent=2)
 
 
 def write_failure(path: Path, failure: EvaluationFailure) -> None:
     """Write a failure record, {"failed": true, "reason": ...}, in place of an evaluation, atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps({"failed": True, "reason": failure.reason}, indent=1) + "\n")
+    _write_json(path, {"failed": True, "reason": failure.reason}, indent=1)
 
 
-def read_outcome(path: Path) -> dict | EvaluationFailure:
+def read_outcome(path: Path) -> Evaluation | EvaluationFailure:
     """An evaluation (as `read_evaluation`) or the failure record written in its place."""
     record = _read_json(path)
     if isinstance(record, dict) and record.get("failed") is True:
@@ -168,9 +185,64 @@ def read_outcome(path: Path) -> dict | EvaluationFailure:
     return _checked_evaluation(path, record)
 
 
-def read_evaluation(path: Path) -> dict:
+def read_evaluation(path: Path) -> Evaluation:
     """Read an evaluation JSON written by write_evaluation; InputError if missing or malformed."""
     return _checked_evaluation(path, _read_json(path))
+
+
+def evaluation_json(evaluation: Evaluation) -> dict:
+    """An Evaluation's JSON form: the records' field names as keys, in field order (tuples as lists, a
+    similarity's arrays as nested lists), except that the settings come first, flat, each average is
+    labelled ("average": POOLED or SEQUENCE_MEAN), and a per-length or per-speed row names its centre
+    by ROW_CENTRES."""
+    body = _to_json(evaluation)
+    settings = body.pop("settings")
+    body["sequence_mean"] = {"average": SEQUENCE_MEAN, **body["sequence_mean"]}
+    return {**settings, "average": POOLED, **body}
+
+
+def _to_json(value: object, name: str = "") -> object:
+    """JSON form of a record (see `evaluation_json`) or of one of its values, `name` the field holding it."""
+    if is_dataclass(value):
+        return {field: _to_json(item, field) for field, item in vars(value).items()}
+    if isinstance(value, tuple):
+        items = [_to_json(item) for item in value]
+        return [_renamed(item, "centre", ROW_CENTRES[name]) for item in items] if name in ROW_CENTRES else items
+    if isinstance(value, Mapping):
+        return {key: _to_json(item) for key, item in value.items()}
+    return value.tolist() if isinstance(value, np.ndarray) else value
+
+
+def _from_json(kind: object, value: object, name: str = "") -> object:
+    """The inverse of `_to_json`: a value of type `kind` (a record, tuple, mapping, array or scalar)."""
+    if value is None:
+        return None
+    if is_dataclass(kind):
+        hints = _hints(kind)
+        return kind(**{f.name: _from_json(hints[f.name], value[f.name], f.name) for f in fields(kind)})
+    origin, args = get_origin(kind), get_args(kind)
+    if origin is tuple:
+        items = [_renamed(item, ROW_CENTRES[name], "centre") for item in value] if name in ROW_CENTRES else value
+        return tuple(_from_json(args[0], item) for item in items)
+    if origin is Mapping:
+        return {key: _from_json(args[1], item) for key, item in value.items()}
+    if origin is UnionType:
+        return _from_json(next(arg for arg in args if arg is not type(None)), value)
+    return np.array(value) if kind is np.ndarray else value
+
+
+@cache
+def _hints(kind: type) -> dict[str, object]:
+    return get_type_hints(kind)
+
+
+def _renamed(entry: dict, old: str, new: str) -> dict:
+    return {new if key == old else key: value for key, value in entry.items()}
+
+
+def _write_json(path: Path, record: object, indent: int) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(record, indent=indent) + "\n")
 
 
 def _read_json(path: Path) -> object:
@@ -183,87 +255,86 @@ def _read_json(path: Path) -> object:
         raise InputError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
 
 
-def _checked_evaluation(path: Path, evaluation: object) -> dict:
-    if not isinstance(evaluation, dict) or "t_err_pct" not in evaluation or "sequences" not in evaluation:
-        raise InputError(f"{path}: not a KITTI evaluation (no t_err_pct/sequences)")
-    return evaluation
+def _checked_evaluation(path: Path, record: object) -> Evaluation:
+    """The Evaluation of an evaluation JSON (the settings read from its top level)."""
+    try:
+        return _from_json(Evaluation, {**record, "settings": record})
+    except (KeyError, TypeError, AttributeError, ValueError) as error:
+        raise InputError(f"{path}: not a KITTI evaluation (missing or malformed {error})") from None
 
 
-def describe_alignment(align: Mapping | None) -> str:
-    """The "align" record of an evaluation in words, e.g. "alignment sim3 (first 100 poses) + origin"."""
-    align = align or {"method": "none"}
-    text = f"alignment {align['method']}"
-    if align.get("frames"):
-        text += f" (first {align['frames']} poses)"
-    return text + (" + origin" if align.get("origin") else "")
+def describe_alignment(align: Alignment) -> str:
+    """The alignment asked for in words, e.g. "alignment sim3 (first 100 poses) + origin"."""
+    text = f"alignment {align.method}"
+    if align.frames:
+        text += f" (first {align.frames} poses)"
+    return text + (" + origin" if align.origin else "")
 
 
-def describe_settings(settings: Mapping) -> str:
+def describe_settings(settings: Settings) -> str:
     """One line of an evaluation's settings: alignment, mode, rate, step, start spacing, lengths."""
-    lengths = settings.get("lengths_m") or []
-    span = f"{lengths[0]:g}..{lengths[-1]:g} m" if len(lengths) > 1 else f"{lengths[0]:g} m" if lengths else "?"
-    spacing = settings.get("segment_start_every", 10)
-    return (f"{describe_alignment(settings.get('align'))}; mode {settings['mode']}; {settings.get('fps', 10.0):g} Hz, "
-            f"step {settings.get('step', 1)} (a segment starts every {spacing} frames); lengths {span}")
+    lengths = settings.lengths_m
+    span = f"{lengths[0]:g}..{lengths[-1]:g} m" if len(lengths) > 1 else f"{lengths[0]:g} m"
+    return (f"{describe_alignment(settings.align)}; mode {settings.mode}; {settings.fps:g} Hz, step {settings.step} "
+            f"(a segment starts every {settings.segment_start_every} frames); lengths {span}")
 
 
 def _cell(value: float | None, digits: int) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
-def _get(entry: Mapping, *path: str) -> float | None:
-    """entry[path[0]][path[1]]...; None where a level is missing."""
-    for key in path:
-        entry = (entry or {}).get(key)
-    return entry
+def _numbers(errors: Errors) -> tuple[float | None, ...]:
+    """The numbers of a table row: t, r, ATE and the RPE at both deltas, RMSE."""
+    rpe = errors.rpe
+    return (errors.t_err_pct, errors.r_err_deg_per_m, errors.ate.rmse, rpe.frames.t.rmse, rpe.frames.r.rmse,
+            rpe.metres.t.rmse, rpe.metres.r.rmse)
 
 
-def format_table(evaluation: dict) -> str:
+def format_table(evaluation: Evaluation) -> str:
     """Terminal table of an evaluation: settings, one row per sequence, the pooled and sequence-mean rows, a legend."""
-    rpe_f, rpe_m = evaluation.get("rpe_delta_frames", 1), evaluation.get("rpe_delta_m", 100.0)
-    columns = (("t_err [%]", 11), ("r_err [deg/m]", 15), ("ATE [m]", 9), (f"RPE {rpe_f}f t [m]", 14),
-               (f"RPE {rpe_f}f r [deg]", 16), (f"RPE {rpe_m:g}m t [m]", 16), (f"RPE {rpe_m:g}m r [deg]", 18))
-    header = f"{'sequence':<10}{'segments':>9}" + "".join(f"{name:>{width}}" for name, width in columns)
+    settings = evaluation.settings
+    rpe_f, rpe_m = settings.rpe_delta_frames, settings.rpe_delta_m
+    columns = (("t_err [%]", 11, 4), ("r_err [deg/m]", 15, 6), ("ATE [m]", 9, 3), (f"RPE {rpe_f}f t [m]", 14, 4),
+               (f"RPE {rpe_f}f r [deg]", 16, 4), (f"RPE {rpe_m:g}m t [m]", 16, 4), (f"RPE {rpe_m:g}m r [deg]", 18, 4))
+    header = f"{'sequence':<10}{'segments':>9}" + "".join(f"{name:>{width}}" for name, width, _ in columns)
     rule = "-" * len(header)
 
-    def row(name: str, entry: Mapping) -> str:
-        values = ((entry.get("t_err_pct"), 4), (entry.get("r_err_deg_per_m"), 6), (_get(entry, "ate", "rmse"), 3),
-                  (_get(entry, "rpe", "frames", "t", "rmse"), 4), (_get(entry, "rpe", "frames", "r", "rmse"), 4),
-                  (_get(entry, "rpe", "metres", "t", "rmse"), 4), (_get(entry, "rpe", "metres", "r", "rmse"), 4))
-        return f"{name:<10}{entry['segments']:>9d}" + "".join(
-            f"{_cell(value, digits):>{width}}" for (value, digits), (_, width) in zip(values, columns))
+    def row(name: str, count: int, values: Sequence[float | None]) -> str:
+        """The row's values in the columns, "-" for None and past the last value."""
+        return f"{name:<10}{count:>9d}" + "".join(
+            f"{_cell(value, digits):>{width}}" for value, (_, width, digits) in zip_longest(values, columns))
 
-    mean = evaluation.get("sequence_mean")
-    rows = [f"KITTI odometry: {describe_settings(evaluation)}", header, rule,
-            *(row(name, entry) for name, entry in evaluation["sequences"].items()), rule, row("pooled", evaluation)]
-    if mean is not None:
-        rows.append(row("seq-mean", {**mean, "segments": mean["sequences"]}))
-    rows.append("pooled: all segments, poses and pairs of all sequences together (the devkit's average); seq-mean: "
-                "mean of the per-sequence t/r (its segments column counts sequences); ATE and RPE: RMSE (evo); "
-                f"every number after {describe_alignment(evaluation.get('align'))}")
+    mean = evaluation.sequence_mean
+    rows = [f"KITTI odometry: {describe_settings(settings)}", header, rule,
+            *(row(name, entry.segments, _numbers(entry)) for name, entry in evaluation.sequences.items()), rule,
+            row("pooled", evaluation.segments, _numbers(evaluation)),
+            row("seq-mean", mean.sequences, (mean.t_err_pct, mean.r_err_deg_per_m)),
+            "pooled: all segments, poses and pairs of all sequences together (the devkit's average); seq-mean: "
+            "mean of the per-sequence t/r (its segments column counts sequences); ATE and RPE: RMSE (evo); "
+            f"every number after {describe_alignment(settings.align)}"]
     return "\n".join(rows)
 
 
-def _spread(stat: Mapping | None, digits: int) -> str:
-    if not stat or stat["mean"] is None:
+def _spread(stat: Spread | None, digits: int) -> str:
+    if stat is None or stat.mean is None:
         return "-"
-    mean = f"{stat['mean']:.{digits}f}"
-    return mean if stat["std"] is None else f"{mean} ± {stat['std']:.{digits}f}"
+    mean = f"{stat.mean:.{digits}f}"
+    return mean if stat.std is None else f"{mean} ± {stat.std:.{digits}f}"
 
 
-def format_aggregate(aggregate: dict) -> str:
+def format_aggregate(aggregate: Aggregate) -> str:
     """Terminal table of ``aggregate_runs``: mean ± std of t, r and ATE per sequence, pooled and sequence mean."""
     columns = (("t_err_pct", "t_err [%]", 4, 20), ("r_err_deg_per_m", "r_err [deg/m]", 6, 22),
                ("ate.rmse", "ATE [m]", 3, 18))
     header = f"{'sequence':<10}" + "".join(f"{label:>{width}}" for _, label, _, width in columns)
 
-    def row(name: str, metrics: Mapping, prefix: str = "") -> str:
-        return f"{name:<10}" + "".join(f"{_spread(metrics.get(prefix + key), digits):>{width}}"
-                                       for key, _, digits, width in columns)
+    def row(name: str, metrics: Mapping[str, Spread], prefix: str = "") -> str:
+        return f"{name:<10}" + "".join(f"{_spread(metrics.get(prefix + path), digits):>{width}}"
+                                       for path, _, digits, width in columns)
 
-    std = f"sample std, ddof {aggregate['ddof']}" if aggregate["runs"] > 1 else "one run: no std"
-    rows = [f"mean ± std over {aggregate['runs']} runs ({std}); {describe_settings(aggregate['settings'])}",
-            header, "-" * len(header), *(row(name, m) for name, m in aggregate["sequences"].items()),
-            "-" * len(header), row("pooled", aggregate["metrics"]),
-            row("seq-mean", aggregate["metrics"], "sequence_mean.")]
+    std = f"sample std, ddof {aggregate.ddof}" if aggregate.runs > 1 else "one run: no std"
+    rows = [f"mean ± std over {aggregate.runs} runs ({std}); {describe_settings(aggregate.settings)}",
+            header, "-" * len(header), *(row(name, m) for name, m in aggregate.sequences.items()),
+            "-" * len(header), row("pooled", aggregate.metrics),
+            row("seq-mean", aggregate.metrics, "sequence_mean.")]
     return "\n".join(rows)

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
-from typing import Literal
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from pipeline.evaluation.results import Axis, Evaluation, KittiErrors
 from pipeline.experiments import TRIVIAL_LABELS, colour
 from pipeline.geometry import to_homogeneous
 
@@ -25,31 +25,29 @@ def _figure(width: float, height: float, columns: int = 1) -> tuple[Figure, np.n
 
 
 def error_figure(
-    evaluations: Mapping[str, dict],
-    axis: Literal["length", "speed"],
+    evaluations: Mapping[str, KittiErrors],
+    axis: Axis,
     title: str = "",
     references: Sequence[str] = TRIVIAL_LABELS,
 ) -> Figure:
     """Translation (%) and rotation (deg/m) error vs segment length (m) or speed (km/h).
 
-    evaluations: {method: evaluation dict (kitti_metric.evaluate_sequences)}; one curve per method
-    from its pooled ``per_length`` or ``per_speed`` rows (methods without rows are left out).
+    evaluations: {method: its errors (an Evaluation, pooled, or one sequence's)}; one curve per method
+    from its ``per_length`` or ``per_speed`` rows (methods without rows are left out).
     Methods named in `references` are dashed and do not set the y range (zero motion sits near
     100 % and would flatten every other curve; it runs off the top), unless nothing else is plotted.
     """
-    rows_key, x_key, x_label = {
-        "length": ("per_length", "length_m", "path length [m]"),
-        "speed": ("per_speed", "speed_kmh", "speed [km/h]"),
-    }[axis]
+    x_label = {"length": "path length [m]", "speed": "speed [km/h]"}[axis]
     fig, (ax_t, ax_r) = _figure(11, 3.6, columns=2)
-    curves = {method: e[rows_key] for method, e in evaluations.items() if e.get(rows_key)}
+    curves = {method: rows for method, e in evaluations.items() if (rows := e.rows(axis))}
     scaled = [m for m in curves if m not in references] or list(curves)
-    panels = ((ax_t, "t_err_pct", "translation error [%]"), (ax_r, "r_err_deg_per_m", "rotation error [deg/m]"))
-    for ax, key, y_label in panels:
+    panels = ((ax_t, lambda row: row.t_err_pct, "translation error [%]"),
+              (ax_r, lambda row: row.r_err_deg_per_m, "rotation error [deg/m]"))
+    for ax, value, y_label in panels:
         for index, (method, rows) in enumerate(curves.items()):
-            ax.plot([row[x_key] for row in rows], [row[key] for row in rows], color=colour(method, index),
+            ax.plot([row.centre for row in rows], [value(row) for row in rows], color=colour(method, index),
                     marker="o", markersize=4, linestyle="--" if method in references else "-", label=method)
-        top = max((row[key] for m in scaled for row in curves[m]), default=0.0)
+        top = max((value(row) for m in scaled for row in curves[m]), default=0.0)
         ax.set_ylim(0, 1.15 * top if top > 0 else 1.0)
         ax.set_xlabel(x_label)
         ax.set_ylabel(y_label)
@@ -109,18 +107,18 @@ def png_bytes(fig: Figure, dpi: int = 100) -> bytes:
 
 
 def odometry_figures(
-    evaluations: Mapping[str, dict], trajectories: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]]
+    evaluations: Mapping[str, Evaluation], trajectories: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]]
 ) -> dict[str, Figure]:
     """The figures of `lsvo evaluate odometry`, several methods overlaid: {file name: Figure}.
 
-    evaluations: {method: evaluation dict}; trajectories: {method: {sequence: (gt (N, 4, 4), the
+    evaluations: {method: Evaluation}; trajectories: {method: {sequence: (gt (N, 4, 4), the
     estimate as evaluated (N, 4, 4))}}, the same sequences and ground truth for every method.
     Files: ``trajectory_NN.png``, ``error_vs_length_NN.png``, ``error_vs_speed_NN.png`` per
     sequence, and ``error_vs_length.png``, ``error_vs_speed.png`` pooled over all sequences; every
     title names the alignment of the first evaluation.
     """
     first = next(iter(trajectories.values()))
-    align = next(iter(evaluations.values())).get("align", {}).get("method", "none")
+    align = next(iter(evaluations.values())).settings.align.method
     tag = f"alignment {align}"
     figures = {f"error_vs_{axis}.png": error_figure(evaluations, axis, title=f"all sequences, pooled ({tag})")
                for axis in ("length", "speed")}
@@ -129,5 +127,5 @@ def odometry_figures(
             gt, {method: runs[name][1] for method, runs in trajectories.items()}, title=f"{name} ({tag})")
         for axis in ("length", "speed"):
             figures[f"error_vs_{axis}_{name}.png"] = error_figure(
-                {method: e["sequences"][name] for method, e in evaluations.items()}, axis, title=f"{name} ({tag})")
+                {method: e.sequences[name] for method, e in evaluations.items()}, axis, title=f"{name} ({tag})")
     return figures

@@ -49,7 +49,6 @@ Method = Literal["none", "scale", "se3", "sim3"]
 DeltaUnit = Literal["frames", "m"]
 ALIGNMENTS: tuple[str, ...] = ("none", "scale", "se3", "sim3")
 RIGID_TOLERANCE = 1e-3
-STATISTICS: tuple[str, ...] = ("count", "rmse", "mean", "median", "std", "min", "max")
 
 
 @dataclass(frozen=True)
@@ -70,9 +69,25 @@ class Similarity:
         out[:, :3, 3] = self.scale * out[:, :3, 3] @ self.rotation.T + self.translation
         return out
 
-    def as_dict(self) -> dict:
-        """JSON form: {"scale": s, "rotation": 3x3 nested list, "translation": [3]}."""
-        return {"scale": self.scale, "rotation": self.rotation.tolist(), "translation": self.translation.tolist()}
+    def __eq__(self, other: object) -> bool:
+        """Equal scale and element-wise equal arrays (the generated == would compare arrays ambiguously)."""
+        return (isinstance(other, Similarity) and self.scale == other.scale
+                and np.array_equal(self.rotation, other.rotation)
+                and np.array_equal(self.translation, other.translation))
+
+
+@dataclass(frozen=True)
+class Statistics:
+    """evo's statistics of K errors (``error_statistics``): count K and rmse, mean, median, std, min, max
+    (all None for K = 0)."""
+
+    count: int
+    rmse: float | None
+    mean: float | None
+    median: float | None
+    std: float | None
+    min: float | None
+    max: float | None
 
 
 IDENTITY = Similarity(1.0, np.eye(3), np.zeros(3))
@@ -189,20 +204,11 @@ def rpe_errors(gt: np.ndarray, est: np.ndarray, delta: float, unit: DeltaUnit) -
     return errors[0], errors[1]
 
 
-def error_statistics(errors: np.ndarray) -> dict[str, float | int | None]:
-    """(K,) errors -> {"count": K, "rmse", "mean", "median", "std", "min", "max"}, evo's statistics.
-
-    rmse = sqrt(mean e^2), std = sqrt(mean (e - mean e)^2) (population, as evo); all None when K = 0.
-    """
+def error_statistics(errors: np.ndarray) -> Statistics:
+    """(K,) errors -> Statistics, evo's: rmse = sqrt(mean e^2), std = sqrt(mean (e - mean e)^2) (population,
+    as evo); all but the count None when K = 0."""
     errors = np.asarray(errors, dtype=np.float64)
     if not len(errors):
-        return {"count": 0, **{key: None for key in STATISTICS[1:]}}
-    return {
-        "count": len(errors),
-        "rmse": float(np.sqrt(np.mean(errors**2))),
-        "mean": float(np.mean(errors)),
-        "median": float(np.median(errors)),
-        "std": float(np.std(errors)),
-        "min": float(np.min(errors)),
-        "max": float(np.max(errors)),
-    }
+        return Statistics(0, None, None, None, None, None, None)
+    return Statistics(len(errors), float(np.sqrt(np.mean(errors**2))), float(np.mean(errors)), float(np.median(errors)),
+                      float(np.std(errors)), float(np.min(errors)), float(np.max(errors)))
