@@ -703,6 +703,7 @@ stages:
       - pipeline/evaluation/ground_truth.py
       - pipeline/evaluation/kitti_metric.py
       - pipeline/evaluation/odometry_io.py
+      - pipeline/evaluation/results.py
       - pipeline/evaluation/trajectory.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
@@ -748,10 +749,14 @@ stages:
       - pipeline/errors.py
       - pipeline/evaluation/__init__.py
       - pipeline/evaluation/aggregate.py
+      - pipeline/evaluation/claims.py
       - pipeline/evaluation/ground_truth.py
       - pipeline/evaluation/odometry_io.py
       - pipeline/evaluation/plots.py
       - pipeline/evaluation/report.py
+      - pipeline/evaluation/report_pages.py
+      - pipeline/evaluation/report_table.py
+      - pipeline/evaluation/results.py
       - pipeline/evaluation/trajectory.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py

@@ -21,6 +21,7 @@ import numpy as np
 from benchmarks.real_data import CAMERA, SEQUENCE, require_real_kitti
 from pipeline.datasets.kitti import open_sequence
 from pipeline.evaluation.kitti_metric import evaluate_sequences
+from pipeline.evaluation.odometry_io import evaluation_json
 from pipeline.geometry import relative_pose
 from pipeline.io import atomic_path
 from pipeline.references.geometric import iter_images, run_mono_vo
@@ -55,9 +56,9 @@ def bench_variant(images: list[np.ndarray], K: np.ndarray, gt: np.ndarray, scale
         return row
     metric = evaluate_sequences({"00": (gt, result.poses)}, fps=fps)
     row.update(
-        segments=metric["segments"], t_err_pct=metric["t_err_pct"], r_err_deg_per_m=metric["r_err_deg_per_m"],
-        per_length=metric["per_length"], rpe_r_rmse_deg=metric["rpe_r_rmse_deg"],
-        ate_sim3_rmse_m=metric["ate_sim3_rmse_m"], **scale_numbers(gt, result.poses),
+        segments=metric.segments, t_err_pct=metric.t_err_pct, r_err_deg_per_m=metric.r_err_deg_per_m,
+        per_length=evaluation_json(metric)["per_length"], rpe_r_rmse_deg=metric.rpe_r_rmse_deg,
+        ate_sim3_rmse_m=metric.ate_sim3_rmse_m, **scale_numbers(gt, result.poses),
     )
     return row
 

@@ -62,7 +62,7 @@ def validation_error(checkpoint: Path, store: str, sequence: str, frame_store: P
         gt = to_homogeneous(frames.poses[:])
     estimate = Predictor.load(checkpoint).trajectory(store, f"{sequence}_d1", first_pose=gt[0])
     result = evaluate_sequences({sequence: (gt, estimate)}, fps=10.0)
-    return {k: result[k] for k in ("t_err_pct", "r_err_deg_per_m", "segments")}
+    return {"t_err_pct": result.t_err_pct, "r_err_deg_per_m": result.r_err_deg_per_m, "segments": result.segments}
 
 
 def flownet_validation_epe(checkpoint: Path, params: Params, sequence: str) -> dict:

@@ -50,23 +50,26 @@ TEST_VARIANTS = tuple(dict.fromkeys(v for t in TRAININGS.values() for v in t.tes
 def indexed_variants(variants: Iterable[str]) -> tuple[str, ...]:
     """The variants the `variants` stage indexes for `variants` (a blurred one's frames are its unblurred's)."""
     return tuple(dict.fromkeys(VARIANTS[v].unblurred for v in variants))
+
+
 REFERENCES = ("geometric", "zero", "constant")
 REFERENCE_LABELS = {"geometric": "geometric", "zero": "zero motion", "constant": "constant velocity"}
 TRIVIAL_LABELS = (REFERENCE_LABELS["zero"], REFERENCE_LABELS["constant"])
 
-# Fixed colours so that a method looks the same in every figure; ground truth is always black.
-COLOURS = {
+# Fixed colours by method (a run's flow-arch, or a reference), so that a column looks the same in every
+# figure; ground truth is always black. Other methods take FALLBACK_COLOURS in column order.
+METHOD_COLOURS = {
     "geometric": "#7f7f7f",
-    "ST-VO (Flow)": "#1f77b4",
-    "ST-VO (BF)": "#17becf",
-    "LS-VO (Flow)": "#d62728",
-    "LS-VO (BF)": "#ff7f0e",
-    "ST-VO (DIS)": "#2ca02c",
-    "LS-VO (DIS)": "#e377c2",
-    "zero motion": "#8c564b",
-    "constant velocity": "#9467bd",
+    "flownet-stvo": "#1f77b4",
+    "bf-stvo": "#17becf",
+    "flownet-lsvo": "#d62728",
+    "bf-lsvo": "#ff7f0e",
+    "dis-stvo": "#2ca02c",
+    "dis-lsvo": "#e377c2",
+    "zero": "#8c564b",
+    "constant": "#9467bd",
 }
-_FALLBACK = ("#bcbd22", "#393b79", "#637939", "#843c39", "#7b4173")
+FALLBACK_COLOURS = ("#bcbd22", "#393b79", "#637939", "#843c39", "#7b4173")
 
 
 @dataclass(frozen=True, order=True)
@@ -125,9 +128,13 @@ def method_label(method: str) -> str:
     return f"{ARCHS[arch].label} ({METHODS[flow].label if flow in METHODS else flow})"
 
 
-def colour(label: str, index: int = 0) -> str:
-    """Colour of a method label: fixed for the known ones, else from a fallback cycle by index."""
-    return COLOURS.get(label, _FALLBACK[index % len(_FALLBACK)])
+def colours(flows: Iterable[str], archs: Iterable[str], gt_scale: bool = False) -> dict[str, str]:
+    """{column label: colour} of every column the runs of `flows` x `archs` and the references make, in
+    report order: METHOD_COLOURS for the known methods, the others FALLBACK_COLOURS in turn."""
+    methods = [f"{flow}-{arch}" for flow in flows for arch in archs]
+    labels = [method_label(m) for m in methods] + [reference_label(name, gt_scale) for name in REFERENCES]
+    unknown = iter(FALLBACK_COLOURS * len(labels))
+    return {label: METHOD_COLOURS.get(method) or next(unknown) for label, method in zip(labels, [*methods, *REFERENCES])}
 
 
 def variant_label(variant: str) -> str:

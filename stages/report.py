@@ -61,11 +61,16 @@ def _provenance(facts: dict) -> str:
             f"predicted on {facts['predict']['device']} in {facts['predict']['precision']}")
 
 
+def history_key(run: experiments.Run) -> str:
+    """'LS-VO (BF) s0': a run's curve in the training-loss figures."""
+    return f"{run.label} s{run.seed}"
+
+
 def histories(runs: list[experiments.Run], facts: dict[str, dict]) -> dict[str, dict[str, list[dict]]]:
     """{training set: {'LS-VO (BF) s0': per-epoch losses}} of every run."""
     out: dict[str, dict[str, list[dict]]] = {}
     for run in runs:
-        out.setdefault(run.training, {})[f"{run.label} s{run.seed}"] = facts[run.name]["history"]
+        out.setdefault(run.training, {})[history_key(run)] = facts[run.name]["history"]
     return out
 
 
@@ -82,7 +87,9 @@ def run(params: Params) -> None:
         trajectories = ({} if isinstance(outcome, EvaluationFailure)
                         else read_trajectories(item.predictions, gt[item.variant], item.variant))
         results.append(RunResult(item.label, item.variant, outcome, trajectories, seed=item.seed))
+    colours = experiments.colours(train.flows, train.archs, params.baseline.scale == "gt")
+    colours |= {history_key(run): colours[run.label] for run in runs}
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
                          f"LS-VO reproduction on {spec.name} ({params.profile} profile)",
-                         configuration(params, facts), histories(runs, facts), trained=runs)
+                         configuration(params, facts), histories(runs, facts), trained=runs, colours=colours)
     log.info("report: %s", ", ".join(str(p) for p in paths.values()))

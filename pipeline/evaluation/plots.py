@@ -14,8 +14,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from pipeline.evaluation.results import Axis, Evaluation, KittiErrors
-from pipeline.experiments import TRIVIAL_LABELS, colour
+from pipeline.experiments import FALLBACK_COLOURS, TRIVIAL_LABELS
 from pipeline.geometry import to_homogeneous
+
+
+def _colour(colours: Mapping[str, str] | None, name: str, index: int) -> str:
+    """`name`'s colour in `colours` (`experiments.colours`: one per column), else the index-th fallback."""
+    return (colours or {}).get(name) or FALLBACK_COLOURS[index % len(FALLBACK_COLOURS)]
 
 
 def _figure(width: float, height: float, columns: int = 1) -> tuple[Figure, np.ndarray]:
@@ -29,6 +34,7 @@ def error_figure(
     axis: Axis,
     title: str = "",
     references: Sequence[str] = TRIVIAL_LABELS,
+    colours: Mapping[str, str] | None = None,
 ) -> Figure:
     """Translation (%) and rotation (deg/m) error vs segment length (m) or speed (km/h).
 
@@ -45,7 +51,7 @@ def error_figure(
               (ax_r, lambda row: row.r_err_deg_per_m, "rotation error [deg/m]"))
     for ax, value, y_label in panels:
         for index, (method, rows) in enumerate(curves.items()):
-            ax.plot([row.centre for row in rows], [value(row) for row in rows], color=colour(method, index),
+            ax.plot([row.centre for row in rows], [value(row) for row in rows], color=_colour(colours, method, index),
                     marker="o", markersize=4, linestyle="--" if method in references else "-", label=method)
         top = max((value(row) for m in scaled for row in curves[m]), default=0.0)
         ax.set_ylim(0, 1.15 * top if top > 0 else 1.0)
@@ -59,14 +65,15 @@ def error_figure(
     return fig
 
 
-def trajectory_figure(gt: np.ndarray, estimates: Mapping[str, np.ndarray], title: str = "") -> Figure:
+def trajectory_figure(gt: np.ndarray, estimates: Mapping[str, np.ndarray], title: str = "",
+                      colours: Mapping[str, str] | None = None) -> Figure:
     """Top view (x right, z forward) of ground truth (N, 3|4, 4) and each method's (N, 3|4, 4) poses."""
     fig, (ax,) = _figure(6, 6)
     p_gt = to_homogeneous(gt)[:, :3, 3]
     ax.plot(p_gt[:, 0], p_gt[:, 2], color="black", linewidth=2, label="ground truth")
     for index, (method, poses) in enumerate(estimates.items()):
         p = to_homogeneous(poses)[:, :3, 3]
-        ax.plot(p[:, 0], p[:, 2], color=colour(method, index), linewidth=1.2, label=method)
+        ax.plot(p[:, 0], p[:, 2], color=_colour(colours, method, index), linewidth=1.2, label=method)
     ax.plot(p_gt[0, 0], p_gt[0, 2], "ks", markersize=7, fillstyle="none", label="start")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
@@ -78,13 +85,14 @@ def trajectory_figure(gt: np.ndarray, estimates: Mapping[str, np.ndarray], title
     return fig
 
 
-def loss_figure(histories: Mapping[str, Sequence[Mapping]], title: str = "") -> Figure:
+def loss_figure(histories: Mapping[str, Sequence[Mapping]], title: str = "",
+                colours: Mapping[str, str] | None = None) -> Figure:
     """Pose loss per epoch of each run ('LS-VO (BF) s0' -> log rows with epoch, train_pose[, val_pose]):
     training solid, validation dashed, log scale, to show whether the validation loss has flattened."""
     fig, (ax,) = _figure(7, 4)
     for index, (label, rows) in enumerate(histories.items()):
         epochs = [row["epoch"] for row in rows]
-        colour_ = colour(label.rsplit(" s", 1)[0], index)
+        colour_ = _colour(colours, label, index)
         ax.plot(epochs, [row["train_pose"] for row in rows], color=colour_, linewidth=1.2, label=f"{label} train")
         if rows and "val_pose" in rows[0]:
             ax.plot(epochs, [row["val_pose"] for row in rows], color=colour_, linewidth=1.2, linestyle="--",

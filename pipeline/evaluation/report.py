@@ -68,7 +68,7 @@ def _write_text(path: Path, text: str) -> None:
 def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, title: str,
                  configuration: Mapping | None = None,
                  histories: Mapping[str, Mapping[str, Sequence[Mapping]]] | None = None,
-                 trained: Sequence[Run] = ()) -> dict[str, Path]:
+                 trained: Sequence[Run] = (), colours: Mapping[str, str] | None = None) -> dict[str, Path]:
     """Write report.html, report.md, metrics.json and the two CSVs into out_dir; return their paths.
 
     configuration: what produced the results (profile, seeds, epochs, versions, ...), shown last in
@@ -76,7 +76,8 @@ def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, titl
     (`claims.claims`: every claim, ranked or not; the pages say "cannot rank" once when none can be).
     histories: {training set: {'LS-VO (BF) s0': per-epoch loss rows}}, drawn as training and validation curves.
     trained: the runs (`experiments.runs`) of the learned columns: which columns are learned and which
-    LS-VO column pairs with which ST-VO column in the claims.
+    LS-VO column pairs with which ST-VO column in the claims. colours: {column or history key: colour} of
+    the figures (`experiments.colours`; others from a fallback cycle).
     """
     table = grid(results)
     pages = tables(table)
@@ -86,7 +87,7 @@ def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, titl
     out_dir = Path(out_dir)
     paths = {name: out_dir / name for name in
              ("report.html", "report.md", "metrics.json", "errors_by_length.csv", "errors_by_speed.csv")}
-    drawn = figures(table) + loss_figures(histories or {})
+    drawn = figures(table, colours) + loss_figures(histories or {}, colours)
     _write_text(paths["report.html"], html_page(title, dataset, pages, drawn, configuration, said))
     _write_text(paths["report.md"], markdown(title, dataset, pages, configuration, said))
     metrics = {"configuration": configuration, **_metrics(table), "claims": [claim.text() for claim in found]}

@@ -84,8 +84,9 @@ def _img(fig: Figure, caption: str) -> str:
     return f'<figure><img alt="{text}" src="data:image/png;base64,{data}"><figcaption>{text}</figcaption></figure>\n'
 
 
-def figures(grid: Grid) -> str:
-    """Per variant: error vs length and speed of each method's first seed, and each sequence's trajectories."""
+def figures(grid: Grid, colours: Mapping[str, str] | None = None) -> str:
+    """Per variant: error vs length and speed of each method's first seed, and each sequence's trajectories,
+    each column in its colour (`experiments.colours`)."""
     parts = []
     for variant in grid.variants:
         firsts = {m: grid.first(variant, m) for m in grid.methods}
@@ -94,7 +95,7 @@ def figures(grid: Grid) -> str:
             parts.append(f"<h2>{html.escape(variant)}: error vs path length and speed</h2>\n")
             for axis in ("length", "speed"):
                 caption = f"{variant}: KITTI error vs {axis} (dashed: trivial references, they may run off the top)"
-                parts.append(_img(error_figure(evaluations, axis), caption))
+                parts.append(_img(error_figure(evaluations, axis, colours=colours), caption))
         sequences = sorted({s for m in grid.methods if (run := grid.first(variant, m)) for s in run.trajectories})
         if sequences:
             parts.append(f"<h2>{html.escape(variant)}: trajectories (top view)</h2>\n<div class=\"trajectories\">\n")
@@ -103,14 +104,14 @@ def figures(grid: Grid) -> str:
                 gt = runs[0].trajectories[sequence][0]
                 estimates = {r.method: r.trajectories[sequence][1] for r in runs}
                 title = f"{variant}, sequence {sequence}"
-                parts.append(_img(trajectory_figure(gt, estimates, title), title))
+                parts.append(_img(trajectory_figure(gt, estimates, title, colours), title))
             parts.append("</div>\n")
     return "".join(parts)
 
 
-def loss_figures(histories: Mapping[str, Mapping[str, Sequence[Mapping]]]) -> str:
-    """Training and validation loss per epoch, one figure per training set."""
-    parts = [_img(loss_figure(runs, f"training on {training}"), f"pose loss per epoch, training on {training} "
+def loss_figures(histories: Mapping[str, Mapping[str, Sequence[Mapping]]], colours: Mapping[str, str] | None = None) -> str:
+    """Training and validation loss per epoch, one figure per training set (colours: by history key)."""
+    parts = [_img(loss_figure(runs, f"training on {training}", colours), f"pose loss per epoch, training on {training} "
                   "(solid: training pairs, dashed: the validation sequence; the model is the last epoch's)")
              for training, runs in histories.items() if runs]
     return ("<h2>Training curves</h2>\n" + "".join(parts)) if parts else ""
