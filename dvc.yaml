@@ -11,7 +11,8 @@
 # the active profile); the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py).
 # No output is `persist`: long stages keep their resume points beside their outputs (<name>.resume.*,
 # pipeline.io.resumable_path), so that DVC's run cache restores a configuration that has run before
-# instead of recomputing it (it skips every stage with a persistent output).
+# instead of recomputing it (it skips every stage with a persistent output, and every stage with an
+# uncached output other than a metric or a plot: dvc/stage/__init__.py, `no_cache_outs`).
 stages:
   params:
     cmd: lsvo params
@@ -41,8 +42,7 @@ stages:
       - pipeline/models/__init__.py
       - pipeline/variants.py
     outs:
-      - data/params.resolved.yaml:
-          cache: false
+      - data/params.resolved.yaml
 
   data:
     matrix:

@@ -75,3 +75,18 @@ def test_the_committed_lock_holds_only_stages_of_the_graph():
     about a second a stage. The committed lock is the default graph's, entries of other graphs pruned."""
     locked = set(yaml.safe_load((ROOT / "dvc.lock").read_text())["stages"])
     assert locked <= set(graph(ROOT))
+
+
+def test_every_stage_can_be_restored_from_the_run_cache():
+    """DVC's run cache skips a stage with a `persist` output, and one with an uncached output that is not a
+    metric or a plot (dvc/stage: `_can_hash`, `no_cache_outs`): no stage of dvc.yaml has either, so a
+    configuration that has run is restored, not recomputed (tests/test_pipeline.py drills it)."""
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    for name, stage in stages.items():
+        for out in stage.get("outs", []):
+            path, options = next(iter(out.items())) if isinstance(out, dict) else (out, {})
+            assert not options.get("persist") and options.get("cache", True), f"{name}: {path} {options}"
+        for kind in ("metrics", "plots"):
+            for out in stage.get(kind, []):
+                path, options = next(iter(out.items())) if isinstance(out, dict) else (out, {})
+                assert not options.get("persist"), f"{name}: {path} {options}"

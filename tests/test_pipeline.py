@@ -212,7 +212,6 @@ def test_dvc_status_lists_exactly_the_stages_a_change_affects(project):
 
     flownet_flow = {"flow_flownet@synthetic-d1", "flow_flownet@synthetic-d2", "flow_flownet@synthetic-d3",
                     "flow_flownet_blur@synthetic"}
-    flownet = {"flownet_pretrain@synthetic", *flownet_flow}
     lsvo_trainings = {f"{stage}@{flow}-lsvo-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")}
     bf_flow = {"flow@synthetic-bf-d1", "flow@synthetic-bf-d2", "flow@synthetic-bf-d3", "flow_blur@synthetic-bf"}
     trainings = {f"{stage}@{flow}-{arch}-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")
@@ -239,7 +238,7 @@ def test_dvc_status_lists_exactly_the_stages_a_change_affects(project):
         assert status(project) == lsvo_trainings
     assert status(project) == set()
     with change(project / "pipeline/flow/brox.py", lambda text: text + "\n# edited\n"):
-        assert status(project) == bf_flow | flownet
+        assert status(project) == bf_flow | flownet_flow  # the flow stages run any method; pretraining runs no BF
     with change(project / "pipeline/evaluation/report.py", lambda text: text + "\n# edited\n"):
         assert status(project) == {"report"}
     assert status(project) == set()
