@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from pipeline.config import Params
+from pipeline.flow import METHODS
 from pipeline.io import atomic_path
 from stages.common import log
 
@@ -18,7 +19,8 @@ RESOLVED = Path("data/params.resolved.yaml")
 
 
 def resolved(params: Params) -> dict:
-    """The typed params as plain YAML values (tuples as lists)."""
+    """The typed params as plain YAML values (tuples as lists), with a `flow.<method>` entry for every
+    registered flow method (empty for one without settings), which the flow stages' params name."""
     def plain(value):
         if isinstance(value, dict):
             return {k: plain(v) for k, v in value.items()}
@@ -26,7 +28,10 @@ def resolved(params: Params) -> dict:
             return [plain(v) for v in value]
         return value
 
-    return plain(dataclasses.asdict(params))
+    values = plain(dataclasses.asdict(params))
+    for method in METHODS:
+        values["flow"].setdefault(method, {})
+    return values
 
 
 def run(params: Params) -> None:
