@@ -56,7 +56,8 @@ body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; ma
 h1 { font-size: 1.6em; } h2 { font-size: 1.2em; margin-top: 2em; } h3 { font-size: 1em; }
 table { border-collapse: collapse; margin: 0.5em 0 1.5em; font-size: 0.9em; }
 caption { text-align: left; font-weight: 600; padding-bottom: 0.4em; }
-th, td { border: 1px solid #ccc; padding: 0.3em 0.7em; text-align: center; white-space: nowrap; }
+th, td { border: 1px solid #ccc; padding: 0.3em 0.7em; text-align: center; }
+th, td:first-child, .nw { white-space: nowrap; }
 th { background: #f2f2f2; } td:first-child, th:first-child { text-align: left; font-weight: 600; }
 td.fail { color: #b00; } td.missing { color: #999; }
 figure { margin: 0.5em 0 1.5em; } figure img { max-width: 100%; border: 1px solid #eee; }
@@ -70,7 +71,11 @@ def _html_table(table: Table) -> str:
     def td(cell: tuple[Piece, ...]) -> str:
         text = "".join(t for t, _ in cell)
         cls = {FAIL: ' class="fail"', MISSING: ' class="missing"'}.get(text, "")
-        return f"<td{cls}>" + "".join(f"<b>{html.escape(t)}</b>" if b else html.escape(t) for t, b in cell) + "</td>"
+        text = "".join(f"<b>{html.escape(t)}</b>" if b else html.escape(t) for t, b in cell)
+        t_part, separator, r_part = text.partition(" / ")  # t and r each unbroken, the line may break between
+        if separator:
+            text = f'<span class="nw">{t_part}</span> / <span class="nw">{r_part}</span>'
+        return f"<td{cls}>{text}</td>"
 
     head = "".join(f"<th>{html.escape(h)}</th>" for h in table.header)
     body = "".join("<tr>" + "".join(td(c) for c in row) + "</tr>\n" for row in table.rows)
