@@ -48,6 +48,8 @@ CHOICES = {
     # the loader shuffles pairs within windows of buffer_chunks stored chunks (64 pairs each); 1000: the whole set
     "shuffle window": {"4 chunks (ours)": {"buffer_chunks": 4}, "whole training set": {"buffer_chunks": 1000}},
     "mirror": {"off (ours)": {"mirror": False}, "on": {"mirror": True}},
+    "both": {"4 chunks, no mirror (ours)": {"buffer_chunks": 4, "mirror": False},
+             "whole set, mirror": {"buffer_chunks": 1000, "mirror": True}},
 }
 # FlowNet recipe choice -> {label: FlowNetPretrain overrides}; the first entry is the default profile's value.
 FLOWNET_CHOICES = {
