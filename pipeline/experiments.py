@@ -133,7 +133,7 @@ def colours(flows: Iterable[str], archs: Iterable[str], gt_scale: bool = False) 
     report order: METHOD_COLOURS for the known methods, the others FALLBACK_COLOURS in turn."""
     methods = [f"{flow}-{arch}" for flow in flows for arch in archs]
     labels = [method_label(m) for m in methods] + [reference_label(name, gt_scale) for name in REFERENCES]
-    unknown = iter(FALLBACK_COLOURS * len(labels))
+    unknown = itertools.cycle(FALLBACK_COLOURS)
     return {label: METHOD_COLOURS.get(method) or next(unknown) for label, method in zip(labels, [*methods, *REFERENCES])}
 
 
