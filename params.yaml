@@ -123,10 +123,12 @@ train:
   flow_scale: 0.00392156862745098   # raw input = flow * scale: the published code's 1/255 (validation 07 preferred it to 0.1)
   color_max_norm: 32.0    # colour encoding: flow magnitude (px) at full saturation
   rotation: euler         # euler | quaternion
-  buffer_chunks: 4        # stored chunks shuffled together (the loader's window)
+  buffer_chunks: null     # stored chunks shuffled together (the loader's window); null: the whole training set
+                          # (validation 07, both networks, 2 seeds: half the t of a 4-chunk window; README)
   precision: auto         # auto (float16 on CUDA, bfloat16 on a CPU with native bf16, else float32) | float32 | bfloat16 | float16
   network: {quick: ours, paper: published}   # published: the Keras models' activations, init, no pose standardisation
-  mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper)
+  mirror: {quick: true, paper: false}   # mirror half the training pairs left-right (flow and motion; not in the
+                          # paper): balances the turns; validation 07, both networks, 2 seeds: half the t (README)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
     epochs: {quick: 2, study: 6, paper: 100}   # quick: the 20-minute CPU budget (150x47, 2-core AVX2 CPU: about 11 s an epoch of d1, ST-VO 2 s)

@@ -180,7 +180,7 @@ class Train:
     flow_scale: float
     color_max_norm: float
     rotation: Literal["euler", "quaternion"]
-    buffer_chunks: int
+    buffer_chunks: int | None        # stored chunks shuffled together; None: the whole training set
     precision: Literal["auto", "float32", "bfloat16", "float16"]
     network: Literal["ours", "published"]
     mirror: bool

@@ -36,6 +36,7 @@ def test_paper_settings(paper):
     bf = train_config(paper, Run("bf", "lsvo", "d1", 0))
     assert (bf.beta, bf.lr_schedule, bf.flow_loss, bf.pose_loss, bf.encoding) == (20.0, "constant", "clipped", "paper", "color")
     assert bf.flow_scale == pytest.approx(1 / 255) and bf.network == "published" and bf.lr == 1e-3
+    assert (bf.mirror, bf.buffer_chunks) == (False, None)  # no mirroring; one shuffle over the whole set
     stvo = train_config(paper, Run("flownet", "stvo", "d1d3", 0))
     assert (stvo.beta, stvo.encoding, stvo.network, stvo.flow_loss) == (20.0, "raw", "published", None)
     assert paper.flow.bf.preset == "opencv" and paper.flownet.weights == "import"

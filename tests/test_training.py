@@ -154,8 +154,9 @@ def weights(path: Path) -> dict[str, torch.Tensor]:
     return load_checkpoint(path).model
 
 
+# mirror off: the store's flow is not a camera's (u = 2 tz, pose_rel[:, 0] an index), so a mirrored pair is noise
 CONFIG = train_config("lsvo", epochs=2, batch_size=4, lr=1e-4, lr_schedule="constant", seed=0, val_sequences=("01",),
-                      buffer_chunks=2, flow_scale=1 / 255, beta=20.0)
+                      buffer_chunks=2, flow_scale=1 / 255, beta=20.0, mirror=False)
 
 
 def test_resume_equals_uninterrupted_and_is_deterministic(store, tmp_path):
@@ -507,7 +508,7 @@ def test_training_recovers_a_learnable_mapping(tmp_path):
         pose[:, 0] = 0.0
         group["pose_rel"][:] = pose
     config = train_config("stvo", epochs=12, batch_size=16, lr=1e-3, lr_schedule="cosine", flow_scale=0.5,
-                          beta=20.0, val_sequences=("01",))
+                          beta=20.0, val_sequences=("01",), mirror=False)  # no camera's flow: mirroring breaks it
     train([(store, "00_d1"), (store, "01_d1")], tmp_path / "m", config, num_threads=1, progress=False)
     predicted = Predictor.load(tmp_path / "m" / "model.pt").targets(store, "01_d1")
     truth = open_flow_group(store, "01_d1").pose_rel

@@ -1,9 +1,11 @@
 """Batches from flow store groups: whole chunks read in a seeded order, shuffled in a window, prefetched.
 
-The loader never holds the dataset in memory: each epoch visits the stored chunks in a random
-order (seeded by (seed, epoch)), reads `buffer_chunks` whole chunks at a time (the fast access
-pattern of a Zarr store), shuffles the pairs within that window and cuts batches, all in a
-background thread that keeps `prefetch` batches ready.
+Each epoch visits the stored chunks in a random order (seeded by (seed, epoch)), reads
+`buffer_chunks` whole chunks at a time (the fast access pattern of a Zarr store; None: every
+chunk, one window over the whole training set), shuffles the pairs within that window and cuts
+batches, all in a background thread that keeps `prefetch` batches ready. A window bounds the
+memory held (for a training set that does not fit); the whole set shuffles best (README: Which
+data made each choice).
 """
 
 from __future__ import annotations
@@ -42,7 +44,8 @@ class ChunkLoader:
     groups: objects with ``read(start, stop) -> (flow (n, 2, H, W) pixels, pose_rel (n, 6))``.
     transform: (flow, pose_rel) -> (x, y) numpy arrays, applied per batch in the loader thread.
     With shuffle, epoch e visits the chunks in a random order (seeded by (seed, e)) and shuffles
-    the pairs within each window of `buffer_chunks` chunks; without, everything stays in order.
+    the pairs within each window of `buffer_chunks` chunks (None: all of them); without, everything
+    stays in order.
     Every pair appears exactly once per epoch; only the last batch may be short. With `mirror`
     (shuffled loaders only), each pair is mirrored left-right with probability 1/2, flow and target
     together (`mirror_pairs`): the same seeded draws, so a resumed run sees the same data.
@@ -57,14 +60,15 @@ class ChunkLoader:
         *,
         shuffle: bool = False,
         seed: int = 0,
-        buffer_chunks: int = 4,
+        buffer_chunks: int | None = None,
         prefetch: int = 2,
         mirror: bool = False,
     ):
-        if batch_size < 1 or buffer_chunks < 1:
+        if batch_size < 1 or (buffer_chunks is not None and buffer_chunks < 1):
             raise ValueError(f"batch_size and buffer_chunks must be >= 1, got {batch_size}, {buffer_chunks}")
         self.groups, self.chunks, self.batch_size, self.transform = groups, list(chunks), batch_size, transform
-        self.shuffle, self.seed, self.buffer_chunks, self.prefetch = shuffle, seed, buffer_chunks, prefetch
+        self.shuffle, self.seed, self.prefetch = shuffle, seed, prefetch
+        self.buffer_chunks = buffer_chunks or max(1, len(self.chunks))
         self.mirror = mirror and shuffle
         self.samples = sum(c.stop - c.start for c in self.chunks)
 

@@ -83,7 +83,7 @@ class TrainConfig:
     beta: float
     flow_loss: FlowLoss | None
     flow_weight: float | None
-    buffer_chunks: int
+    buffer_chunks: int | None
     precision: str
     network: str
     mirror: bool
