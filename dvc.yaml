@@ -1,14 +1,16 @@
 # The paper's pipeline for the active `dataset` (params.yaml). Every stage is a thin `lsvo` command.
 # A stage's deps are its data, requirements.lock (the versions it runs with: a refreshed lock reruns
 # everything) and exactly the code it runs: the import closure of its stage module through stages/ and
-# pipeline/, imports inside functions and package __init__ files included (tests/test_dvc_deps.py fails
-# naming the stage and the file when a dep is missing or never run). Its params are read from
+# pipeline/, imports inside functions and package __init__ files included (`lsvo dvc-yaml` fails naming
+# the stage and the file when a dep is missing or never run; tests/test_dvc_yaml.py runs it). Its params are read from
 # data/params.resolved.yaml, which the `params` stage writes from params.yaml: every value validated and
 # resolved for the active profile, so that switching `profile` (or editing a value of the other profile)
 # reruns exactly the stages whose resolved settings change. The matrices read build.datasets (every
 # dataset read: its data, frames, variants and flow stores), build.flownet_pretraining, train.flows,
 # train.archs, train.seeds and flow.methods, as written in params.yaml (`lsvo params` checks them against
-# the active profile); the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py).
+# the active profile); the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py). The flow,
+# train and predict stages are derived from the records of the variants, flow methods and trainings
+# (`lsvo dvc-yaml --write`, lsvo_cli/dvc_yaml.py): edit those, not the block between the markers.
 # No output is `persist`: long stages keep their resume points beside their outputs (<name>.resume.*,
 # pipeline.io.resumable_path), so that DVC's run cache restores a configuration that has run before
 # instead of recomputing it (it skips every stage with a persistent output, and every stage with an
@@ -218,6 +220,7 @@ stages:
     outs:
       - data/models/flownet/flownet.pt
 
+  # >>> derived stages: written by `lsvo dvc-yaml --write` (lsvo_cli/dvc_yaml.py); edit the records, not these
   flow:
     matrix:
       dataset: ${build.datasets}
@@ -270,7 +273,8 @@ stages:
     matrix:
       dataset: ${build.datasets}
       method: ${flow.methods}
-    cmd: lsvo flow compute --dataset ${item.dataset} --method ${item.method} --variant d2blur
+      variant: [d2blur]
+    cmd: lsvo flow compute --dataset ${item.dataset} --method ${item.method} --variant ${item.variant}
     deps:
       - requirements.lock
       - data/variants/${item.dataset}/blur
@@ -311,7 +315,7 @@ stages:
           - flow.dtype
           - flow.${item.method}
     outs:
-      - data/flow/${item.dataset}/${item.method}/d2blur.zarr
+      - data/flow/${item.dataset}/${item.method}/${item.variant}.zarr
 
   flow_flownet:
     matrix:
@@ -364,7 +368,8 @@ stages:
   flow_flownet_blur:
     matrix:
       dataset: ${build.datasets}
-    cmd: lsvo flow compute --dataset ${item.dataset} --method flownet --variant d2blur
+      variant: [d2blur]
+    cmd: lsvo flow compute --dataset ${item.dataset} --method flownet --variant ${item.variant}
     deps:
       - requirements.lock
       - data/variants/${item.dataset}/blur
@@ -406,7 +411,7 @@ stages:
           - flow.dtype
           - flow.flownet
     outs:
-      - data/flow/${item.dataset}/flownet/d2blur.zarr
+      - data/flow/${item.dataset}/flownet/${item.variant}.zarr
 
   train_d1:
     matrix:
@@ -639,6 +644,7 @@ stages:
           - datasets.${dataset}.test
     outs:
       - data/predictions/${dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}
+  # <<< end of the derived stages
 
   baseline:
     cmd: lsvo baseline

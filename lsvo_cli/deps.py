@@ -3,9 +3,9 @@
 The closure follows imports at module level and inside functions through `pipeline` and `stages`,
 package `__init__`s included, PEP 562 lazy names through their package's `_HOMES` table, and the
 homes of a registry's records from the module that imports them by name (`RESOLVERS`). It is
-computed with `ast`: nothing is imported. `lsvo dvc-deps` checks dvc.yaml against it, `--write`
-rewrites each stage's code deps (a folder stands for all its files when the stage runs every one
-of them) and leaves every other line as it was; tests/test_dvc_deps.py runs the check.
+computed with `ast`: nothing is imported. `lsvo dvc-yaml` checks dvc.yaml against it, `rewrite`
+replaces each stage's code deps (a folder stands for all its files when the stage runs every one
+of them) and leaves every other line as it was; tests/test_dvc_yaml.py runs the check.
 """
 
 from __future__ import annotations

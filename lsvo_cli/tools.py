@@ -186,22 +186,23 @@ def model_summary(
     typer.echo(json.dumps(summary, indent=1) if as_json else render_summary(summary))
 
 
-@command(app, "dvc-deps")
-def dvc_deps(write: bool = typer.Option(False, "--write", help="Rewrite dvc.yaml's code deps instead of checking them.")) -> None:
-    """Check that each dvc.yaml stage lists exactly the code it runs (its stage module's import closure);
-    --write rewrites the code deps of every stage (run it after adding a module or a registry record)."""
-    from lsvo_cli.deps import problems, rewrite
+@command(app, "dvc-yaml")
+def dvc_yaml(write: bool = typer.Option(False, "--write", help="Rewrite dvc.yaml instead of checking it.")) -> None:
+    """Check that dvc.yaml's derived stages (flow stores, trainings, predictions) are those of the records
+    (variants, flow methods, trainings) and that each stage lists exactly the code it runs (its stage
+    module's import closure); --write rewrites both (run it after adding a module or a record)."""
+    from lsvo_cli.deps import problems
+    from lsvo_cli.dvc_yaml import expected
 
-    root = Path.cwd()
+    path = Path.cwd() / "dvc.yaml"
+    text, want = path.read_text(), expected(Path.cwd())
     if write:
-        text = rewrite(root)
-        changed = text != (root / "dvc.yaml").read_text()
-        if changed:
-            (root / "dvc.yaml").write_text(text)
-        typer.echo("dvc.yaml: code deps rewritten" if changed else "dvc.yaml: code deps already exact")
+        if want != text:
+            path.write_text(want)
+        typer.echo("dvc.yaml: rewritten" if want != text else "dvc.yaml: already exact")
         return
-    found = problems(root)
-    if found:
-        raise InputError(f"{found[0]} (and {len(found) - 1} more; `lsvo dvc-deps --write` rewrites them)"
-                         if len(found) > 1 else f"{found[0]} (`lsvo dvc-deps --write` rewrites it)")
-    typer.echo("dvc.yaml: every stage lists exactly the code it runs")
+    if want != text:
+        found = problems(Path.cwd()) or ["dvc.yaml: the derived stages differ from the records' (variants, flow methods, trainings)"]
+        more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
+        raise InputError(f"{found[0]}{more}: `lsvo dvc-yaml --write` rewrites dvc.yaml")
+    typer.echo("dvc.yaml: the derived stages are the records', every stage lists exactly the code it runs")

@@ -372,7 +372,7 @@ def make_flow(method: str, device, params: dict):
 
 def test_a_new_flow_method_is_its_module_and_one_record(project):
     """A flow method added as a maintainer would: its module, one `register` line in pipeline/flow/__init__.py,
-    `lsvo dvc-deps --write`, and params.yaml choosing it (flow.methods, train.flows, its encoding); no other
+    `lsvo dvc-yaml --write`, and params.yaml choosing it (flow.methods, train.flows, its encoding); no other
     file is edited. `dvc repro` computes its stores, trains and predicts its runs and reports ST-VO (Throwaway)
     and LS-VO (Throwaway). The registry is read by every stage, so everything reruns: every output but
     FlowNet's (see the kill drill), the evaluations and the report comes back byte-identical."""
@@ -380,7 +380,7 @@ def test_a_new_flow_method_is_its_module_and_one_record(project):
     (project / "pipeline/flow/throwaway.py").write_text(THROWAWAY)
     with open(project / "pipeline/flow/__init__.py", "a") as registry:
         registry.write('\nregister(FlowMethod("throwaway", "Throwaway", "throwaway"))\n')
-    assert lsvo(project, "dvc-deps", "--write").returncode == 0
+    assert lsvo(project, "dvc-yaml", "--write").returncode == 0
     assert "pipeline/flow/throwaway.py" in (project / "dvc.yaml").read_text()
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["flow"]["methods"].append("throwaway")
