@@ -20,7 +20,7 @@ from typing import Any, Literal, Union
 
 from pipeline.errors import InputError
 from pipeline.flow import METHODS
-from pipeline.models import Arch
+from pipeline.models import ARCHS, Arch
 
 PROFILES = ("quick", "study", "paper")
 Profile = Literal["quick", "study", "paper"]
@@ -185,8 +185,9 @@ class Train:
     network: Literal["ours", "published"]
     mirror: bool
     checkpoint_seconds: float
-    lsvo: Network
-    stvo: Network
+    # one recipe per registered network, each under its own key (train.lsvo, train.stvo): a new network's
+    # record brings its key, no field here
+    recipes: dict[str, Network] = dataclasses.field(default_factory=dict, metadata={"keys_from": ARCHS})
 
 
 @dataclass(frozen=True)
@@ -305,7 +306,27 @@ class Params:
         return self.spec(self.train_dataset)
 
     def network(self, arch: str) -> Network:
-        return getattr(self.train, arch)
+        """The training recipe of a network (params.yaml's train.<arch>)."""
+        return self.train.recipes[arch]
+
+
+def plain(value: Any) -> Any:
+    """Typed params as plain YAML values, key for key as params.yaml writes them (tuples as lists; a
+    registry-keyed field such as `Train.recipes` as its keys train.lsvo, train.stvo)."""
+    if dataclasses.is_dataclass(value):
+        out = {}
+        for f in dataclasses.fields(value):
+            item = plain(getattr(value, f.name))
+            if "keys_from" in f.metadata:
+                out.update(item)
+            else:
+                out[f.name] = item
+        return out
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    return value
 
 
 def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
@@ -425,12 +446,22 @@ def _dataclass(cls: type, value: Any, where: str, path: Path, key: str = "") -> 
         _fail(path, where or "params", f"expected a mapping, got {value!r}")
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if not f.metadata.get("from_key")]
-    names = [f.name for f in fields]
+    keyed = [f for f in fields if "keys_from" in f.metadata]  # a registry's names, each a key of its own
+    names = [f.name for f in fields if f not in keyed] + [k for f in keyed for k in f.metadata["keys_from"]]
     for name in value:
         if name not in names:
             _fail(path, f"{where}.{name}".lstrip("."), f"unknown key{_suggest(name, names)}")
     values = {}
+    for f in keyed:
+        (inner,) = typing.get_args(hints[f.name])[1:]
+        values[f.name] = {}
+        for k in f.metadata["keys_from"]:
+            if k not in value:
+                _fail(path, f"{where}.{k}".lstrip("."), "missing")
+            values[f.name][k] = _convert(inner, value[k], f"{where}.{k}".lstrip("."), path)
     for f in fields:
+        if f in keyed:
+            continue
         here = f"{where}.{f.name}".lstrip(".")
         if f.name not in value:
             if f.default is dataclasses.MISSING:

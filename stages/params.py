@@ -6,11 +6,10 @@ Every other stage lists its settings from this file, so DVC compares resolved va
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
-from pipeline.config import Params
+from pipeline.config import Params, plain
 from pipeline.flow import METHODS
 from pipeline.io import atomic_path
 from stages.common import log
@@ -19,16 +18,9 @@ RESOLVED = Path("data/params.resolved.yaml")
 
 
 def resolved(params: Params) -> dict:
-    """The typed params as plain YAML values (tuples as lists), with a `flow.<method>` entry for every
+    """The typed params as plain YAML values (`config.plain`), with a `flow.<method>` entry for every
     registered flow method (empty for one without settings), which the flow stages' params name."""
-    def plain(value):
-        if isinstance(value, dict):
-            return {k: plain(v) for k, v in value.items()}
-        if isinstance(value, (list, tuple)):
-            return [plain(v) for v in value]
-        return value
-
-    values = plain(dataclasses.asdict(params))
+    values = plain(params)
     for method in METHODS:
         values["flow"].setdefault(method, {})
     return values

@@ -29,8 +29,8 @@ def test_study_profile_is_quick_with_longer_trainings_and_three_seeds(tmp_path):
         Params.load(tmp_path / "one-seed.yaml")
     (tmp_path / "study.yaml").write_text(text.replace("  seeds: [0] ", "  seeds: [0, 1, 2] "))
     study, quick = Params.load(tmp_path / "study.yaml"), Params.load(ROOT / "params.yaml")
-    assert study.train.seeds == [0, 1, 2] and study.train.lsvo.epochs > quick.train.lsvo.epochs
-    assert study.train.stvo.epochs == study.train.lsvo.epochs
+    assert study.train.seeds == [0, 1, 2] and study.network("lsvo").epochs > quick.network("lsvo").epochs
+    assert study.network("stvo").epochs == study.network("lsvo").epochs
     for section in ("flow", "baseline", "blur"):  # the same BF stores and baseline
         assert getattr(study, section) == getattr(quick, section), section
     # the same world; only the test sequences are longer (quick's are cut to the 20-minute budget)
@@ -81,9 +81,9 @@ def test_project_params_load_for_every_profile_and_dataset(tmp_path):
         assert params.profile == profile
         for spec in params.datasets.values():
             assert set(spec.train) | set(spec.test) <= set(spec.sequences)
-        assert isinstance(params.train.lsvo.epochs, int) and isinstance(params.train.lsvo.beta, float)
+        assert isinstance(params.network("lsvo").epochs, int) and isinstance(params.network("lsvo").beta, float)
     params = Params.load(ROOT / "params.yaml")
-    assert (params.train.lsvo.epochs, Params.load(tmp_path / "paper.yaml").train.lsvo.epochs) == (2, 100)
+    assert (params.network("lsvo").epochs, Params.load(tmp_path / "paper.yaml").network("lsvo").epochs) == (2, 100)
     kitti = params.spec("kitti")
     assert kitti.train == [f"{i:02d}" for i in range(8)] and kitti.test == ["08", "09", "10"]
     malaga = params.spec("malaga")
