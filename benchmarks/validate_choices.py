@@ -45,11 +45,11 @@ CHOICES = {
     "network": {"ours": {"network": "ours"}, "published": {"network": "published"}},
     "encoding": {"raw (ours)": {"encoding": "raw"}, "color (paper)": {"encoding": "color"}},
     "epochs": {"2 (ours)": {"epochs": 2}, "4": {"epochs": 4}},
-    # the loader shuffles pairs within windows of buffer_chunks stored chunks (64 pairs each); 1000: the whole set
-    "shuffle window": {"4 chunks (ours)": {"buffer_chunks": 4}, "whole training set": {"buffer_chunks": 1000}},
-    "mirror": {"off (ours)": {"mirror": False}, "on": {"mirror": True}},
-    "both": {"4 chunks, no mirror (ours)": {"buffer_chunks": 4, "mirror": False},
-             "whole set, mirror": {"buffer_chunks": 1000, "mirror": True}},
+    # the loader shuffles pairs within windows of buffer_chunks stored chunks (64 pairs each); None: the whole set
+    "shuffle window": {"whole training set (ours)": {"buffer_chunks": None}, "4 chunks": {"buffer_chunks": 4}},
+    "mirror": {"on (ours)": {"mirror": True}, "off": {"mirror": False}},
+    "both": {"whole set, mirror (ours)": {"buffer_chunks": None, "mirror": True},
+             "4 chunks, no mirror": {"buffer_chunks": 4, "mirror": False}},
 }
 # FlowNet recipe choice -> {label: FlowNetPretrain overrides}; the first entry is the default profile's value.
 FLOWNET_CHOICES = {
