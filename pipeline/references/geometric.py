@@ -196,6 +196,33 @@ class _RoadScale:
         return float(np.median(self.recent)) if self.recent else None
 
 
+@dataclass
+class _Tally:
+    """What a run of `run_mono_vo` counts: failed and static pairs, the current and longest failed run."""
+
+    run: int = 0
+    longest_run: int = 0
+    failed_pairs: int = 0
+    static_pairs: int = 0
+    inliers: list[int] = field(default_factory=list)
+    last_reason: str = ""
+
+    def motion(self, pair, length: float | None, velocity: np.ndarray, scale: Scale) -> np.ndarray:
+        """The motion of one pair: identity when static, the solved one, else the previous motion held
+        (constant velocity; at the gt step length in gt mode)."""
+        self.run = self.run + 1 if pair.reason else 0
+        self.longest_run = max(self.longest_run, self.run)
+        if pair.static:
+            self.static_pairs += 1
+            return np.eye(4)
+        if pair.rotation is not None:
+            self.inliers.append(len(pair.inliers[0]))
+            return _motion(pair.rotation, pair.translation, length)
+        self.failed_pairs += 1
+        self.last_reason = pair.reason
+        return velocity if scale == "ground" else _with_length(velocity, length)
+
+
 def run_mono_vo(
     images: Iterable[np.ndarray],
     K: np.ndarray,
@@ -222,12 +249,10 @@ def run_mono_vo(
     start = time.perf_counter()
 
     road = _RoadScale(K, camera_height, options, rng)
+    tally = _Tally()
     motions: list[np.ndarray] = []
     pending: list[int] = []  # ground mode: motions made before the first road fit, rescaled by it
     velocity = np.eye(4)
-    run = longest_run = failed_pairs = static_pairs = 0
-    inlier_counts: list[int] = []
-    last_reason = ""
     prev = points = None
     for index, image in enumerate(images):
         image = _grey(image)
@@ -243,18 +268,7 @@ def run_mono_vo(
         length = None if gt is None else float(np.linalg.norm(relative_pose(gt[index - 1], gt[index])[:3, 3]))
         if pair.rotation is not None and scale == "ground":
             length = road(pair, image.shape[0]) or 1.0
-        if pair.static:
-            motion = np.eye(4)
-            static_pairs += 1
-        elif pair.rotation is not None:
-            motion = _motion(pair.rotation, pair.translation, length)
-            inlier_counts.append(len(pair.inliers[0]))
-        else:  # hold the previous motion (constant velocity), at the gt step length in gt mode
-            motion = velocity if scale == "ground" else _with_length(velocity, length)
-            failed_pairs += 1
-            last_reason = pair.reason
-        run = run + 1 if pair.reason else 0
-        longest_run = max(longest_run, run)
+        motion = tally.motion(pair, length, velocity, scale)
         if not pair.reason:
             velocity = motion
         motions.append(motion)
@@ -264,30 +278,35 @@ def run_mono_vo(
             for i in pending:
                 motions[i] = _with_length(motions[i], road.length)
             pending.clear()
-        if run > options.max_failed_run:
+        if tally.run > options.max_failed_run:
             break
         prev, points = image, p1
+    return _result(motions, tally, road, bool(pending), prev is not None, time.perf_counter() - start,
+                   None if gt is None else gt[0], options)
 
+
+def _result(motions: list[np.ndarray], tally: _Tally, road: _RoadScale, unscaled: bool, any_frame: bool,
+            seconds: float, first: np.ndarray | None, options: VoOptions) -> VoResult:
+    """The trajectory of a finished run, or its failure (the first reason that holds), with its stats."""
     pairs = len(motions)
-    seconds = time.perf_counter() - start
     stats = {
-        "frames": pairs + (prev is not None), "pairs": pairs, "failed_pairs": failed_pairs,
-        "longest_failed_run": longest_run, "static_pairs": static_pairs, "scale_fallbacks": road.fallbacks,
-        "mean_inliers": float(np.mean(inlier_counts)) if inlier_counts else 0.0,
+        "frames": pairs + any_frame, "pairs": pairs, "failed_pairs": tally.failed_pairs,
+        "longest_failed_run": tally.longest_run, "static_pairs": tally.static_pairs, "scale_fallbacks": road.fallbacks,
+        "mean_inliers": float(np.mean(tally.inliers)) if tally.inliers else 0.0,
         "seconds": seconds, "ms_per_frame": 1000 * seconds / max(pairs + 1, 1),
         "scales": [float(np.linalg.norm(m[:3, 3])) for m in motions],
     }
-    if prev is None or pairs == 0:
+    failed = tally.failed_pairs
+    if not any_frame or pairs == 0:
         return VoResult(None, True, "fewer than two frames", stats)
-    if run > options.max_failed_run:
-        return VoResult(None, True, f"tracking lost for more than {options.max_failed_run} consecutive frames at frame {pairs}: {last_reason}", stats)
-    if failed_pairs > options.max_failed_fraction * pairs and failed_pairs > 1:
-        return VoResult(None, True, f"{failed_pairs} of {pairs} frame pairs failed (> {options.max_failed_fraction:.0%}): {last_reason}", stats)
-    if static_pairs == pairs:
+    if tally.run > options.max_failed_run:
+        return VoResult(None, True, f"tracking lost for more than {options.max_failed_run} consecutive frames at frame {pairs}: {tally.last_reason}", stats)
+    if failed > options.max_failed_fraction * pairs and failed > 1:
+        return VoResult(None, True, f"{failed} of {pairs} frame pairs failed (> {options.max_failed_fraction:.0%}): {tally.last_reason}", stats)
+    if tally.static_pairs == pairs:
         return VoResult(None, True, "no motion: every frame pair below the static-flow threshold", stats)
-    if pending:
+    if unscaled:
         return VoResult(None, True, "no road plane found for the scale", stats)
-    first = None if gt is None else gt[0]
     return VoResult(chain(np.stack(motions), first), False, "", stats)
 
 
