@@ -10,7 +10,10 @@ nothing here reads a test sequence. params.yaml is restored at the end (`git che
 dvc repro` then restores the workspace from the run cache).
 
     .venv/bin/python -m benchmarks.learning_curves [--frames 200 640 1950] [--epochs 2 6] [--seeds 0 1]
-                                                   [--archs stvo lsvo]
+                                                   [--archs stvo lsvo] [--max-steps 1000]
+
+At 2 and 6 epochs the grid holds two pairs of equal compute: 1.2 km x 6 epochs against 4 km x 2 (about
+270 steps of 32 pairs), 4 km x 6 against 12 km x 2 (about 850): distinct data against repeated epochs.
 
 Prints a table and writes benchmarks/results/learning_curves.json.
 """
@@ -81,6 +84,8 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, nargs="+", default=[2, 6])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--archs", nargs="+", default=["stvo", "lsvo"])
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="skip a (frames, epochs) cell whose trainings take more optimizer steps than this")
     args = parser.parse_args()
     params_path = ROOT / "params.yaml"
     original = params_path.read_text()
@@ -92,6 +97,10 @@ def main() -> None:
             for epochs in args.epochs:
                 params_path.write_text(with_values(original, frames, epochs, args.seeds, args.archs))
                 params = Params.load(params_path)
+                batch = min(params.network(arch).batch_size for arch in args.archs)
+                if args.max_steps and epochs * math.ceil(len(params.train_data.train) * (frames - 1) / batch) > args.max_steps:
+                    print(f"  skipped: {frames} frames x {epochs} epochs is above {args.max_steps} steps", flush=True)
+                    continue
                 spec = params.train_data
                 (validation,) = spec.validation
                 km = drive_km(spec.train, frames, params.synth.seed)
@@ -124,6 +133,8 @@ def main() -> None:
             cells = []
             for epochs in args.epochs:
                 ts = [r["t_err_pct"] for r in rows if (r["arch"], r["frames"], r["epochs"]) == (arch, frames, epochs)]
+                if not ts:
+                    continue
                 cells.append(f"{epochs} epochs {np.mean(ts):6.2f} ± {np.std(ts, ddof=1) if len(ts) > 1 else 0:5.2f}")
             km = next(r["train_km"] for r in rows if r["frames"] == frames)
             print(f"  {arch:5} {km:6.2f} km  " + "   ".join(cells))
