@@ -37,6 +37,7 @@ stages:
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
       - pipeline/flow/flownet/networks.py
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
@@ -72,6 +73,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
@@ -110,6 +112,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
@@ -142,6 +145,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
@@ -175,6 +179,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
@@ -205,6 +210,7 @@ stages:
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
       - pipeline/flow/flownet
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
@@ -250,6 +256,7 @@ stages:
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
       - pipeline/flow/flownet/networks.py
+      - pipeline/flow/settings.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/compute.py
       - pipeline/flowstore/kernels.py
@@ -298,6 +305,7 @@ stages:
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
       - pipeline/flow/flownet/networks.py
+      - pipeline/flow/settings.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/compute.py
       - pipeline/flowstore/kernels.py
@@ -346,6 +354,7 @@ stages:
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
       - pipeline/flow/flownet/networks.py
+      - pipeline/flow/settings.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/compute.py
       - pipeline/flowstore/kernels.py
@@ -394,6 +403,7 @@ stages:
       - pipeline/flow/flownet/checkpoints.py
       - pipeline/flow/flownet/correlation.py
       - pipeline/flow/flownet/networks.py
+      - pipeline/flow/settings.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/compute.py
       - pipeline/flowstore/kernels.py
@@ -435,6 +445,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/flowcolor.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/kernels.py
@@ -500,6 +511,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/flowcolor.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/kernels.py
@@ -565,6 +577,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/flowcolor.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/kernels.py
@@ -617,6 +630,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/flowcolor.py
       - pipeline/flowstore/__init__.py
       - pipeline/flowstore/kernels.py
@@ -667,6 +681,7 @@ stages:
       - pipeline/errors.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
@@ -713,6 +728,7 @@ stages:
       - pipeline/evaluation/trajectory.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py
@@ -766,6 +782,7 @@ stages:
       - pipeline/evaluation/trajectory.py
       - pipeline/experiments.py
       - pipeline/flow/__init__.py
+      - pipeline/flow/settings.py
       - pipeline/frames.py
       - pipeline/geometry.py
       - pipeline/imaging.py

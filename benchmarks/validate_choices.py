@@ -84,7 +84,7 @@ def flownet_validation_epe(checkpoint: Path, params: Params, sequence: str) -> d
     for step in (1, 3):
         pairs = [(i, i + step) for i in range(0, len(images) - step, step)]
         flow = compute_flow(images[[i for i, _ in pairs]], images[[j for _, j in pairs]], "flownet",
-                            checkpoint=checkpoint, input_hw=tuple(params.flow.flownet.input_hw), batch_size=16)
+                            checkpoint=checkpoint, input_hw=tuple(params.flow.settings["flownet"].input_hw), batch_size=16)
         truths, valids = zip(*(sequence_gt_flow(ROOT / experiments.raw_dir(spec.name), sequence, i, j, spec.width,
                                                 spec.height) for i, j in pairs))
         out[f"epe_step{step}"] = endpoint_error(flow, np.stack(truths), np.stack(valids))

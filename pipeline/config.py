@@ -109,36 +109,18 @@ class Blur:
 
 
 @dataclass(frozen=True)
-class BroxSettings:
-    preset: Literal["pipeline", "opencv"]
-    batch_size: int
-
-
-@dataclass(frozen=True)
-class DisSettings:
-    preset: Literal["ultrafast", "fast", "medium"]
-
-
-@dataclass(frozen=True)
-class FlowNetSettings:
-    checkpoint: str
-    batch_size: int
-    input_hw: tuple[int, int]         # network input (H, W)
-
-
-@dataclass(frozen=True)
 class Flow:
     methods: list[FlowMethod]
     chunk: int
     dtype: Literal["int16", "float16"]
-    bf: BroxSettings
-    dis: DisSettings
-    flownet: FlowNetSettings
     scheduler: str | None = None
+    # each registered method's settings under its own key (flow.bf, flow.flownet), of its record's type
+    settings: dict[str, Any] = dataclasses.field(default_factory=dict,
+                                                 metadata={"keys_from": METHODS, "record_type": "settings"})
 
     def method_params(self, method: str) -> dict:
-        """The settings of one flow method as the flow store records them."""
-        return dataclasses.asdict(getattr(self, method)) if hasattr(self, method) else {}
+        """The settings of one flow method as the flow store records them ({} for a method without)."""
+        return dataclasses.asdict(self.settings[method]) if method in self.settings else {}
 
 
 @dataclass(frozen=True)
@@ -452,13 +434,19 @@ def _dataclass(cls: type, value: Any, where: str, path: Path, key: str = "") -> 
         if name not in names:
             _fail(path, f"{where}.{name}".lstrip("."), f"unknown key{_suggest(name, names)}")
     values = {}
-    for f in keyed:
-        (inner,) = typing.get_args(hints[f.name])[1:]
+    for f in keyed:  # the type of each key: its record's `record_type` attribute, else the dict's value type
+        registry, record_type = f.metadata["keys_from"], f.metadata.get("record_type")
         values[f.name] = {}
-        for k in f.metadata["keys_from"]:
+        for k in registry:
+            here = f"{where}.{k}".lstrip(".")
+            inner = getattr(registry[k], record_type) if record_type else typing.get_args(hints[f.name])[1]
+            if inner is None:  # a record without settings: nothing, or an empty mapping
+                if value.get(k) not in (None, {}):
+                    _fail(path, here, f"expected no settings ({k} has none), got {value[k]!r}")
+                continue
             if k not in value:
-                _fail(path, f"{where}.{k}".lstrip("."), "missing")
-            values[f.name][k] = _convert(inner, value[k], f"{where}.{k}".lstrip("."), path)
+                _fail(path, here, "missing")
+            values[f.name][k] = _convert(inner, value[k], here, path)
     for f in fields:
         if f in keyed:
             continue

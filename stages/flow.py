@@ -16,18 +16,18 @@ from stages.common import log, quiet
 
 
 def run(params: Params, dataset: str | None, method: str, variant: str, scheduler: str | None = None) -> None:
-    spec, settings = params.spec(dataset), params.flow
+    spec, flow = params.spec(dataset), params.flow
     if method == "flownet" and params.flownet.weights == "import":
         from pipeline.flow.flownet.checkpoints import check_imported  # torch: only where FlowNet is imported
 
-        check_imported(settings.flownet.checkpoint)
+        check_imported(flow.settings["flownet"].checkpoint)
     index_file = (experiments.blur_dir(spec.name) / "index.json" if variant in BLURRED
                   else experiments.variant_index(spec.name))
     groups = select(read_index(index_file), [variant])
     with resumable_path(experiments.flow_store(spec.name, method, variant)) as work:
         summary = compute_store(
-            str(work), groups, method, settings.method_params(method), chunk_size=settings.chunk,
-            dtype=settings.dtype, scheduler=scheduler or settings.scheduler, progress=not quiet(),
+            str(work), groups, method, flow.method_params(method), chunk_size=flow.chunk,
+            dtype=flow.dtype, scheduler=scheduler or flow.scheduler, progress=not quiet(),
             size=(spec.height, spec.width),
         )
     log.info("flow %s %s: %d groups, %d chunks computed in %.1f s (flow %.1f s, write %.1f s)", method, variant,

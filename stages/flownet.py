@@ -21,9 +21,9 @@ from stages.common import log, quiet
 def run(params: Params) -> None:
     settings = params.flownet
     if settings.weights == "import":
-        log.info("FlowNet weights: %s", check_imported(Path(params.flow.flownet.checkpoint)))
+        log.info("FlowNet weights: %s", check_imported(Path(params.flow.settings["flownet"].checkpoint)))
         return
-    info = pretrain_on_world(settings, params.spec("synthetic"), Path(params.flow.flownet.checkpoint))
+    info = pretrain_on_world(settings, params.spec("synthetic"), Path(params.flow.settings["flownet"].checkpoint))
     log.info("FlowNet%s pretrained: %s", settings.variant, {k: v for k, v in info.items() if k != "training"})
 
 

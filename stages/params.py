@@ -30,7 +30,7 @@ def run(params: Params) -> None:
     if params.flownet.weights == "import":  # before any work: the paper's FlowNet features need public weights
         from pipeline.flow.flownet.checkpoints import check_imported  # torch: only where FlowNet is imported
 
-        check_imported(params.flow.flownet.checkpoint)
+        check_imported(params.flow.settings["flownet"].checkpoint)
     with atomic_path(RESOLVED) as tmp:
         # JSON is YAML whose strings are always quoted: sequence names such as 08 stay strings for DVC's parser.
         tmp.write_text("# Written by `lsvo params` from params.yaml: edit params.yaml, not this file.\n"

@@ -24,14 +24,14 @@ def configuration(params: Params, facts: dict[str, dict]) -> dict:
     precision every run trained and predicted (`facts`: each run's run.json by run name), and the library
     versions."""
     train, spec = params.train, params.test_data
-    weights = Path(params.flow.flownet.checkpoint)
+    weights = Path(params.flow.settings["flownet"].checkpoint)
     return {
         "profile": params.profile, "dataset": spec.name, "train_dataset": params.train_dataset,
         "test_sequences": " ".join(spec.test), "seeds": train.seeds,
         "epochs": {arch: params.network(arch).epochs for arch in train.archs},
         "beta": {arch: params.network(arch).beta for arch in train.archs},
         "flow_encoding": {flow: train.encoding[flow] for flow in train.flows}, "flow_scale": train.flow_scale,
-        "bf_preset": params.flow.bf.preset,
+        "bf_preset": params.flow.settings["bf"].preset,
         "bf_backend": "numba on a CPU, torch on CUDA (brox backend 'auto')",
         "flownet_weights_sha256": sha256_file(weights) if weights.is_file() else "absent",
         "runs": {name: _provenance(run_facts) for name, run_facts in facts.items()},

@@ -116,6 +116,9 @@ def with_value(tmp_path: Path, dotted: str, value) -> Path:
     ("train.seeds", 0, "train.seeds: expected a list, got 0"),
     ("train.flows", ["bf", "raft"], "train.flows[1]: expected one of bf, dis, farneback, flownet, got 'raft'"),
     ("flow.flownet.input_hw", [64], "flow.flownet.input_hw: expected a list of 2 values, got [64]"),
+    ("flow.dis", ..., "flow.dis: missing"),  # each method's settings are its record's type
+    ("flow.farneback", {"levels": 3}, "flow.farneback: expected no settings (farneback has none), got {'levels': 3}"),
+    ("flow.raft", {}, "flow.raft: unknown key"),
     ("train.lsvo.bta", 20, "train.lsvo.bta: unknown key (did you mean 'beta'?)"),
     ("train.lsvo.beta", ..., "train.lsvo.beta: missing"),
     ("dataset", "kiti", "dataset: unknown dataset 'kiti' (did you mean 'kitti'?)"),

@@ -39,7 +39,7 @@ def test_paper_settings(paper):
     assert (bf.mirror, bf.buffer_chunks) == (False, None)  # no mirroring; one shuffle over the whole set
     stvo = train_config(paper, Run("flownet", "stvo", "d1d3", 0))
     assert (stvo.beta, stvo.encoding, stvo.network, stvo.flow_loss) == (20.0, "raw", "published", None)
-    assert paper.flow.bf.preset == "opencv" and paper.flownet.weights == "import"
+    assert paper.flow.settings["bf"].preset == "opencv" and paper.flownet.weights == "import"
     assert (paper.spec("kitti").width, paper.spec("kitti").height) == (300, 94)
     assert (paper.spec("malaga").width, paper.spec("malaga").height) == (224, 170)
     assert paper.blur.radius == 10
@@ -47,7 +47,7 @@ def test_paper_settings(paper):
 
 def test_paper_profile_refuses_to_self_pretrain_flownet(paper):
     """The `params` stage, upstream of every other, stops before any work without public weights."""
-    checkpoint = Path(paper.flow.flownet.checkpoint)
+    checkpoint = Path(paper.flow.settings["flownet"].checkpoint)
     with pytest.raises(InputError) as error:
         params_stage.run(paper)
     assert str(error.value).startswith(f"{checkpoint}: no FlowNet checkpoint: import the public FlowNetS weights")
@@ -64,7 +64,7 @@ def test_paper_profile_runs_on_public_weights(paper, tmp_path):
     from pipeline.flow import compute_flow
     from pipeline.flow.flownet.pretrain import pretrain
 
-    checkpoint = Path(paper.flow.flownet.checkpoint)
+    checkpoint = Path(paper.flow.settings["flownet"].checkpoint)
     public_file(tmp_path / "flownets_EPE1.951.pth.tar", Layout("S"), "clement")
     result = CliRunner().invoke(app, ["flownet", "import", str(tmp_path / "flownets_EPE1.951.pth.tar"),
                                       "--source", "clement", "--out", str(checkpoint)])
@@ -105,7 +105,7 @@ def test_paper_profile_runs_end_to_end(tmp_path):
     for arch in ("stvo", "lsvo"):
         set_param(params, f"train.{arch}.epochs", {**params["train"][arch]["epochs"], "paper": 1})
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
-    checkpoint = Params.load(project / "params.yaml").flow.flownet.checkpoint
+    checkpoint = Params.load(project / "params.yaml").flow.settings["flownet"].checkpoint
     public_file(tmp_path / "flownets_EPE1.951.pth.tar", Layout("S"), "clement")
     result = lsvo(project, "flownet", "import", str(tmp_path / "flownets_EPE1.951.pth.tar"), "--source", "clement",
                   "--out", checkpoint)
