@@ -18,6 +18,24 @@ ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT.parent / "shared" / "reference"
 
 
+def set_param(params: dict, dotted: str, value) -> None:
+    """params["a"]["b"] = value for dotted "a.b"."""
+    *path, key = dotted.split(".")
+    for part in path:
+        params = params[part]
+    params[key] = value
+
+
+def params_yaml(overrides: dict) -> str:
+    """The project's params.yaml text with `overrides` ({"synth.frames": 60, ...}) set."""
+    import yaml
+
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    for dotted, value in overrides.items():
+        set_param(params, dotted, value)
+    return yaml.safe_dump(params, sort_keys=False)
+
+
 def train_config(arch: str = "lsvo", **overrides):
     """The project's TrainConfig of `arch` (params.yaml, the one home of its defaults), with `overrides`."""
     import dataclasses

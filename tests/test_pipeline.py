@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import yaml
 import zarr
-from conftest import busy_cpus
+from conftest import busy_cpus, params_yaml, set_param
 from test_flownet import public_file
 
 from pipeline.flow.flownet.networks import Layout
@@ -52,22 +52,12 @@ TINY = {
 }
 
 
-def set_param(params: dict, dotted: str, value) -> None:
-    *path, key = dotted.split(".")
-    for part in path:
-        params = params[part]
-    params[key] = value
-
-
 FIRST_LOCK = "dvc.lock.first-run"  # the fixture's dvc.lock as its first run wrote it
 
 
 def tiny_params() -> str:
     """The project's params.yaml with the TINY values."""
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
-    for dotted, value in TINY.items():
-        set_param(params, dotted, value)
-    return yaml.safe_dump(params, sort_keys=False)
+    return params_yaml(TINY)
 
 
 def make_project(target: Path) -> Path:
