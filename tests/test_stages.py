@@ -22,7 +22,7 @@ from pipeline import experiments
 from pipeline.config import Params
 from pipeline.datasets.kitti import read_poses
 from pipeline.frames import FrameStore
-from pipeline.geometry import relative_pose, to_homogeneous
+from pipeline.geometry import pose_to_target, relative_pose, to_homogeneous
 
 STAGE_TINY = {
     "datasets.synthetic.sequences": ["00", "01", "09"],
@@ -159,18 +159,12 @@ def test_flow_stores_every_group_of_a_variant_near_the_exact_flow(stores):
     flow, pose_rel = group.read(0, len(group))
     assert flow.shape == (29, 2, spec.height, spec.width)
     poses = to_homogeneous(read_poses(experiments.raw_dir(SPEC) / "poses" / "00.txt"))
-    assert np.allclose(pose_rel[5], _target(relative_pose(poses[5], poses[6])), atol=1e-6)
+    assert np.allclose(pose_rel[5], pose_to_target(relative_pose(poses[5], poses[6])), atol=1e-6)
     truth, valid = sequence_gt_flow(experiments.raw_dir(SPEC), "00", 5, 6, spec.width, spec.height)
     epe = np.linalg.norm(flow[5] - truth, axis=0)[valid].mean()
     assert epe < 0.5 * np.linalg.norm(truth, axis=0)[valid].mean()
     blurred = open_flow_group(str(experiments.flow_store(SPEC, "dis", "d2blur")), "09_d2blur")
     assert len(blurred) == 74
-
-
-def _target(motion: np.ndarray) -> np.ndarray:
-    from pipeline.geometry import pose_to_target
-
-    return pose_to_target(motion)
 
 
 def test_train_and_predict_write_a_checkpoint_and_every_test_trajectory(predicted):
