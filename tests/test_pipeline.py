@@ -201,9 +201,9 @@ def test_dvc_status_lists_exactly_the_stages_a_change_affects(project):
         return apply
 
     flownet_flow = {"flow_flownet@synthetic-d1", "flow_flownet@synthetic-d2", "flow_flownet@synthetic-d3",
-                    "flow_flownet_blur@synthetic"}
+                    "flow_flownet_blur@synthetic-d2blur"}
     lsvo_trainings = {f"{stage}@{flow}-lsvo-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")}
-    bf_flow = {"flow@synthetic-bf-d1", "flow@synthetic-bf-d2", "flow@synthetic-bf-d3", "flow_blur@synthetic-bf"}
+    bf_flow = {"flow@synthetic-bf-d1", "flow@synthetic-bf-d2", "flow@synthetic-bf-d3", "flow_blur@synthetic-bf-d2blur"}
     trainings = {f"{stage}@{flow}-{arch}-0" for stage in ("train_d1", "train_d1d3") for flow in ("bf", "flownet")
                  for arch in ("stvo", "lsvo")}
     def paper(text: str) -> str:
@@ -239,7 +239,7 @@ def test_blur_radius_reruns_only_the_blurred_branch(project):
     params["blur"]["radius"] = 5
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     ran = set(repro(project))
-    assert ran == {"params", "blur@synthetic", "flow_blur@synthetic-bf", "flow_flownet_blur@synthetic", "baseline",
+    assert ran == {"params", "blur@synthetic", "flow_blur@synthetic-bf-d2blur", "flow_flownet_blur@synthetic-d2blur", "baseline",
                    *(f"predict_d1d3@{f}-{a}-0" for f in ("bf", "flownet") for a in ("stvo", "lsvo")),
                    "evaluate", "report"}
 
@@ -381,7 +381,7 @@ def test_a_new_flow_method_is_its_module_and_one_record(project):
     runs = {f"{stage}@throwaway-{arch}-0" for stage in ("train_d1", "train_d1d3", "predict_d1", "predict_d1d3")
             for arch in ("stvo", "lsvo")}
     assert {"flow@synthetic-throwaway-d1", "flow@synthetic-throwaway-d2", "flow@synthetic-throwaway-d3",
-            "flow_blur@synthetic-throwaway", *runs, "evaluate", "report"} <= ran
+            "flow_blur@synthetic-throwaway-d2blur", *runs, "evaluate", "report"} <= ran
     metrics = json.loads((project / "data/report/synthetic/metrics.json").read_text())
     for variant in ("d1", "d2", "d2 + blur"):
         for column in ("ST-VO (Throwaway)", "LS-VO (Throwaway)"):
