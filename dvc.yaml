@@ -155,6 +155,7 @@ stages:
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
+          - train.phases
     outs:
       - data/variants/${item.dataset}/index.json
 
@@ -481,6 +482,7 @@ stages:
           - train.precision
           - train.network
           - train.mirror
+          - train.phases
           - train.${item.arch}
     outs:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt
@@ -547,6 +549,7 @@ stages:
           - train.precision
           - train.network
           - train.mirror
+          - train.phases
           - train.${item.arch}
     outs:
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt

@@ -129,6 +129,8 @@ train:
   network: {quick: ours, paper: published}   # published: the Keras models' activations, init, no pose standardisation
   mirror: {quick: true, paper: false}   # mirror half the training pairs left-right (flow and motion; not in the
                           # paper): balances the turns; validation 07, both networks, 2 seeds: half the t (README)
+  phases: first           # d3's training pairs: every 3rd frame from frame 0 (first: the paper's d3) | from each of
+                          # frames 0, 1, 2 (all: three times the pairs of the same drives)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)
   lsvo:
     epochs: {quick: 2, study: 6, paper: 100}   # quick: the 20-minute CPU budget (150x47, 2-core AVX2 CPU: about 11 s an epoch of d1, ST-VO 2 s)

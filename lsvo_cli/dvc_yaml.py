@@ -34,7 +34,8 @@ RESOLVED = "data/params.resolved.yaml"
 LOCK = "requirements.lock"
 TRAIN_PARAMS = ("train_dataset", "datasets.${train_dataset}.train", "datasets.${train_dataset}.validation",
                 "train.encoding.${item.flow}", "train.flow_scale", "train.color_max_norm", "train.rotation",
-                "train.buffer_chunks", "train.precision", "train.network", "train.mirror", "train.${item.arch}")
+                "train.buffer_chunks", "train.precision", "train.network", "train.mirror", "train.phases",
+                "train.${item.arch}")
 PREDICT_PARAMS = ("dataset", "train_dataset", "datasets.${dataset}.test")
 RUN_MATRIX = {"flow": "${train.flows}", "arch": "${train.archs}", "seed": "${train.seeds}"}
 

@@ -166,6 +166,7 @@ class Train:
     precision: Literal["auto", "float32", "bfloat16", "float16"]
     network: Literal["ours", "published"]
     mirror: bool
+    phases: Literal["first", "all"]   # a step-k training variant's groups: from frame 0 only, or from each of 0..k-1
     checkpoint_seconds: float
     # one recipe per registered network, each under its own key (train.lsvo, train.stvo): a new network's
     # record brings its key, no field here

@@ -58,9 +58,14 @@ def step_of(name: str) -> int:
     return variant_record(name).step
 
 
-def subsample(n_frames: int, step: int) -> list[int]:
-    """Rows kept by a step-k variant of an n-frame sequence: 0, k, 2k, ..."""
-    return list(range(0, n_frames, step))
+def subsample(n_frames: int, step: int, phase: int = 0) -> list[int]:
+    """Rows kept by a step-k variant of an n-frame sequence from row `phase` on: phase, phase + k, ..."""
+    return list(range(phase, n_frames, step))
+
+
+def phases(step: int, every_phase: bool) -> range:
+    """The starting rows of a step-k training variant: 0 only, or each of 0..k-1 (k times the pairs)."""
+    return range(step if every_phase else 1)
 
 
 def gaussian_blur(image: np.ndarray, radius: int) -> np.ndarray:
@@ -89,21 +94,26 @@ def blur_radius(radius: float, reference_width: int, native_width: int, at: str 
     return max(0, round(native))
 
 
-def group_name(sequence: str, variant: str) -> str:
-    return f"{sequence}_{variant}"
+def group_name(sequence: str, variant: str, phase: int = 0) -> str:
+    """'00_d3': a variant's frames from row 0; '00_d3.p1': from row 1 (a training variant's other phases)."""
+    return f"{sequence}_{variant}" + (f".p{phase}" if phase else "")
 
 
-def index_entry(sequence: str, variant: str, frames: Iterable[int], frame_store: Path) -> dict:
-    return {
+def index_entry(sequence: str, variant: str, frames: Iterable[int], frame_store: Path, phase: int = 0) -> dict:
+    entry = {
         "sequence": sequence, "variant": variant, "step": step_of(variant),
         "frames": [int(f) for f in frames], "frame_store": str(frame_store), "blurred": variant in BLURRED,
     }
+    return entry | ({"phase": phase} if phase else {})
 
 
-def build_index(frame_stores: Mapping[str, Path], variants: Mapping[str, Iterable[str]]) -> dict:
-    """Index of unblurred variants. frame_stores: sequence -> store; variants: variant -> sequences."""
+def build_index(frame_stores: Mapping[str, Path], variants: Mapping[str, Iterable[str]],
+                every_phase: Mapping[str, Iterable[str]] | None = None) -> dict:
+    """Index of unblurred variants. frame_stores: sequence -> store; variants: variant -> sequences;
+    every_phase: variant -> the sequences that also get its groups from rows 1..k-1 (`phases`)."""
     from pipeline.frames import FrameStore
 
+    every_phase = {v: set(s) for v, s in (every_phase or {}).items()}
     index = {}
     for variant, sequences in variants.items():
         if variant in BLURRED:
@@ -112,8 +122,10 @@ def build_index(frame_stores: Mapping[str, Path], variants: Mapping[str, Iterabl
             if sequence not in frame_stores:
                 raise InputError(f"unknown sequence {sequence!r} for variant {variant} (have {sorted(frame_stores)})")
             with FrameStore(frame_stores[sequence]) as store:
-                rows = subsample(len(store), step_of(variant))
-            index[group_name(sequence, variant)] = index_entry(sequence, variant, rows, frame_stores[sequence])
+                frames = len(store)
+            for phase in phases(step_of(variant), sequence in every_phase.get(variant, ())):
+                index[group_name(sequence, variant, phase)] = index_entry(
+                    sequence, variant, subsample(frames, step_of(variant), phase), frame_stores[sequence], phase)
     return index
 
 

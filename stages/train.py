@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pipeline import experiments
 from pipeline.config import Params
+from pipeline.variants import group_name, phases, step_of
 from pipeline.vo.train import TrainConfig, train
 from stages.common import log, quiet
 
@@ -25,8 +26,10 @@ def config(params: Params, run: experiments.Run) -> TrainConfig:
 def run(params: Params, run_name: str) -> None:
     run_ = experiments.parse_run(run_name)
     spec = params.train_data
-    sources = [(str(experiments.flow_store(spec.name, run_.flow, variant)), f"{sequence}_{variant}")
-               for variant in run_.train_variants for sequence in spec.train + spec.validation]
+    every_phase = params.train.phases == "all"
+    sources = [(str(experiments.flow_store(spec.name, run_.flow, variant)), group_name(sequence, variant, phase))
+               for variant in run_.train_variants for sequence in spec.train + spec.validation
+               for phase in phases(step_of(variant), every_phase)]
     history = train(sources, experiments.model_dir(spec.name, run_), config(params, run_), progress=not quiet(),
                     checkpoint_seconds=params.train.checkpoint_seconds)
     if history:

@@ -18,6 +18,9 @@ def run(params: Params, dataset: str | None = None) -> None:
             wanted.setdefault(variant, [])
             wanted[variant] += [s for s in sequences if s not in wanted[variant]]
     stores = {s: experiments.frame_store(spec.name, s) for s in spec.sequences}
-    index = build_index(stores, wanted)
+    # train.phases: all gives the training and validation sequences a step-k variant's k phases
+    every_phase = ({v: spec.train + spec.validation for v in experiments.TRAIN_VARIANTS}
+                   if params.train.phases == "all" else {})
+    index = build_index(stores, wanted, every_phase)
     write_index(experiments.variant_index(spec.name), index)
     log.info("variants %s: %d groups (%s)", spec.name, len(index), ", ".join(f"{v}: {len(s)}" for v, s in wanted.items()))

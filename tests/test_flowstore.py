@@ -329,3 +329,22 @@ def test_thread_limits_hold_whichever_thread_imports_torch_first():
             "print(torch.get_num_threads(), numba.get_num_threads())\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert result.stdout.split() == ["1", "1"]
+
+
+def test_a_phase_group_holds_its_phase_pairs(tmp_path, frames):
+    """A training variant's other phases (`train.phases: all`): group 00_d3.p1 holds pairs (1, 4), (4, 7), ...
+    of its own flow; an entry whose name does not match its phase is refused."""
+    from pipeline.variants import index_entry
+
+    n = len(FrameStore(frames))
+    variants = {"00_d3": index_entry("00", "d3", range(0, n, 3), frames),
+                "00_d3.p1": index_entry("00", "d3", range(1, n, 3), frames, phase=1)}
+    store = str(tmp_path / "toy.zarr")
+    compute_store(store, variants, "toy", {"gain": 1.0}, chunk_size=4, progress=False, flow_fn=toy_flow)
+    group = open_flow_group(store, "00_d3.p1")
+    flow, _ = group.read(0, len(group))
+    assert len(group) == len(range(1, n, 3)) - 1
+    assert np.allclose(flow, expected_flow(frames, list(range(1, n, 3))), atol=0.01)
+    with pytest.raises(InputError, match=r"00_d3.p2: unknown variant"):
+        compute_store(str(tmp_path / "bad.zarr"), {"00_d3.p2": variants["00_d3.p1"]}, "toy", {"gain": 1.0},
+                      chunk_size=4, progress=False, flow_fn=toy_flow)

@@ -73,6 +73,22 @@ def test_variants_index_and_steps(tiny_kitti, tmp_path):
         build_index(stores, {"d1": ["05"]})
 
 
+
+def test_every_phase_of_a_training_variant(tiny_kitti, tmp_path):
+    """train.phases: all: a step-k variant of a training sequence from each of rows 0..k-1, every pair
+    (i, i + k) once; phase 0 keeps its name and entry, so the other sequences' groups do not change."""
+    stores = {s: write_frame_store(tmp_path / f"{s}.h5", open_sequence(tiny_kitti, s), 32, 12, True) for s in ("00", "01")}
+    first = build_index(stores, {"d3": ["00", "01"]})
+    every = build_index(stores, {"d3": ["00", "01"]}, every_phase={"d3": ["00"]})
+    assert sorted(every) == ["00_d3", "00_d3.p1", "00_d3.p2", "01_d3"]
+    assert {k: every[k] for k in first} == first
+    pairs = sorted((a, b) for name in ("00_d3", "00_d3.p1", "00_d3.p2")
+                   for a, b in zip(every[name]["frames"], every[name]["frames"][1:]))
+    with FrameStore(stores["00"]) as store:
+        n = len(store)
+    assert pairs == [(i, i + 3) for i in range(n - 3)] and every["00_d3.p2"]["phase"] == 2
+
+
 def test_blurred_variant_blurs_at_native_resolution(tiny_kitti, tmp_path):
     sequence = open_sequence(tiny_kitti, "00")
     store_path = write_frame_store(tmp_path / "00.h5", sequence, 32, 12, True)

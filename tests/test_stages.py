@@ -43,6 +43,7 @@ STAGE_TINY = {
     "flownet.driving_pairs": 4,
     "flownet.input_hw": [64, 128],
     "flownet.width": 0.25,
+    "train.phases": "all",  # d3's three phases: the variants, flow and train stages' path for them
 }
 SPEC = "synthetic"
 
@@ -132,8 +133,10 @@ def test_raw_and_prepare_write_the_sequences_at_the_network_size(world):
 
 def test_variants_index_keeps_every_kth_frame(world):
     index = json.loads(experiments.variant_index(SPEC).read_text())
-    assert sorted(index) == ["00_d1", "00_d3", "01_d1", "01_d3", "09_d1", "09_d2"]
+    assert sorted(index) == ["00_d1", "00_d3", "00_d3.p1", "00_d3.p2", "01_d1", "01_d3", "01_d3.p1", "01_d3.p2",
+                             "09_d1", "09_d2"]  # d3's phases on the training and validation sequences only
     assert index["00_d3"]["frames"] == list(range(0, 30, 3)) and index["09_d2"]["frames"] == list(range(0, 150, 2))
+    assert index["01_d3.p2"]["frames"] == list(range(2, 30, 3))
     blurred = json.loads((experiments.blur_dir(SPEC) / "index.json").read_text())
     assert list(blurred) == ["09_d2blur"] and len(blurred["09_d2blur"]["frames"]) == 75
 
@@ -173,6 +176,9 @@ def test_train_and_predict_write_a_checkpoint_and_every_test_trajectory(predicte
     for run in experiments.runs(["dis"], ["stvo"], [0]):
         checkpoint = load_checkpoint(experiments.model_dir(SPEC, run) / "model.pt")
         assert checkpoint.epoch == 1 and checkpoint.arch == "stvo"
+        groups = sorted(group for _, group in checkpoint.sources)
+        assert groups == (["00_d1", "01_d1"] if run.training == "d1" else
+                          ["00_d1", "00_d3", "00_d3.p1", "00_d3.p2", "01_d1", "01_d3", "01_d3.p1", "01_d3.p2"])
         rows = (experiments.model_dir(SPEC, run) / "log.csv").read_text().splitlines()
         assert len(rows) == 2 and all(np.isfinite(float(v)) for v in rows[1].split(",")[1:])
         folder = experiments.predictions_dir(SPEC, run)

@@ -45,6 +45,7 @@ from pipeline.flowstore.layout import (
 from pipeline.frames import FrameStore
 from pipeline.geometry import pair_targets
 from pipeline.io import interactive, sha256_file
+from pipeline.variants import group_name
 
 log = logging.getLogger(__name__)
 
@@ -196,9 +197,9 @@ def _check_entry(name: str, entry: dict) -> None:
         raise InputError(f"variants index entry {name}: lacks {', '.join(missing)}")
     match = VARIANT_NAME.match(str(entry["variant"]))
     if (match is None or int(match[1]) != int(entry["step"]) or bool(match[2]) != bool(entry.get("blurred", False))
-            or name != f"{entry['sequence']}_{entry['variant']}"):
+            or name != group_name(str(entry["sequence"]), str(entry["variant"]), int(entry.get("phase", 0)))):
         raise InputError(f"variants index entry {name}: unknown variant {entry['variant']!r} "
-                         f"(expected d<step>[blur] named <sequence>_<variant>, step {entry['step']})")
+                         f"(expected d<step>[blur] named <sequence>_<variant>[.p<phase>], step {entry['step']})")
     if len(entry["frames"]) < 2:
         raise InputError(f"variants index entry {name}: needs at least 2 frames for a flow pair")
 
