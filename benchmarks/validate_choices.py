@@ -61,13 +61,61 @@ FLOWNET_CHOICES = {
 }
 
 
-def validation_error(checkpoint: Path, store: str, sequence: str, frame_store: Path) -> dict:
-    """KITTI t (%), r (deg/m) and segment count of a trained run on the validation sequence's d1 group."""
+def validation_error(checkpoint: Path, store: str, sequence: str, frame_store: Path, step: int = 1) -> dict:
+    """KITTI t (%), r (deg/m) and segment count of a trained run on the validation sequence's d<step> group."""
     with FrameStore(frame_store) as frames:
-        gt = to_homogeneous(frames.poses[:])
-    estimate = Predictor.load(checkpoint).trajectory(store, f"{sequence}_d1", first_pose=gt[0])
-    result = evaluate_sequences({sequence: (gt, estimate)}, fps=10.0)
+        gt = to_homogeneous(frames.poses[::step])
+    estimate = Predictor.load(checkpoint).trajectory(store, f"{sequence}_d{step}", first_pose=gt[0])
+    result = evaluate_sequences({sequence: (gt, estimate)}, fps=10.0, step=step)
     return {"t_err_pct": result.t_err_pct, "r_err_deg_per_m": result.r_err_deg_per_m, "segments": result.segments}
+
+
+def phase_rows(params: Params, flow: str, arch: str, seeds: list[int], scratch: Path) -> list[dict]:
+    """d3's phases (`train.phases`) on the paper's second experiment, validation only: the d1 + d3 training
+    with d3 from frame 0 (first) or from each of frames 0, 1, 2 (all), scored on the validation sequence's
+    d2 (its d2 and d3 phase groups computed here into scratch stores, as the flow stage would)."""
+    from pipeline.flowstore import compute_store
+    from pipeline.variants import build_index, group_name
+
+    spec = params.train_data
+    (validation,) = spec.validation
+    frame_stores = {s: ROOT / experiments.frame_store(spec.name, s) for s in spec.train + spec.validation}
+    stores = {}
+    for variant, index in (("d3", build_index(frame_stores, {"d3": list(frame_stores)}, {"d3": list(frame_stores)})),
+                           ("d2", build_index(frame_stores, {"d2": [validation]}))):
+        stores[variant] = str(scratch / f"{variant}.zarr")
+        compute_store(stores[variant], index, flow, params.flow.method_params(flow), chunk_size=params.flow.chunk,
+                      dtype=params.flow.dtype, progress=False, size=(spec.height, spec.width))
+    d1 = str(ROOT / experiments.flow_store(spec.name, flow, "d1"))
+    rows = []
+    for every in (False, True):
+        label = "all (0, 1, 2)" if every else "first (0, the paper's)"
+        per_seed = []
+        for seed in seeds:
+            sources = [(d1, f"{s}_d1") for s in frame_stores] + [
+                (stores["d3"], group_name(s, "d3", phase)) for s in frame_stores for phase in (range(3) if every else [0])]
+            config = train_config(params, experiments.Run(flow, arch, "d1d3", seed))
+            folder = scratch / f"phases-{every}-{seed}"
+            began = time.perf_counter()
+            history = train(sources, folder, config, progress=False, resume=False, checkpoint_seconds=1e9)
+            errors = validation_error(folder / "model.pt", stores["d2"], validation, frame_stores[validation], step=2)
+            per_seed.append({**errors, "val_pose": history[-1]["val_pose"], "seconds": round(time.perf_counter() - began, 1)})
+        rows.append(summary_row("d3 phases (d1 + d3, scored on d2)", label, seeds, per_seed))
+    return rows
+
+
+def summary_row(choice: str, label: str, seeds: list[int], per_seed: list[dict]) -> dict:
+    """One table row: the per-seed results and their mean and sample std; printed."""
+    row = {"choice": choice, "value": label, "seeds": seeds, "per_seed": per_seed}
+    for key in ("t_err_pct", "r_err_deg_per_m", "val_pose"):
+        values = [s[key] for s in per_seed]
+        row[key] = float(np.mean(values))
+        row[f"{key}_std"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
+    per_seed_t = ", ".join(f"{x['t_err_pct']:.2f}" for x in per_seed)
+    print(f"{choice:12} {label:18} t {row['t_err_pct']:7.2f} ± {row['t_err_pct_std'] or 0:5.2f} %  "
+          f"r {row['r_err_deg_per_m']:.4f}  val pose {row['val_pose']:.4g}  "
+          f"({per_seed[0]['segments']} segments, seeds {seeds}; t per seed {per_seed_t})", flush=True)
+    return row
 
 
 def flownet_validation_epe(checkpoint: Path, params: Params, sequence: str) -> dict:
@@ -120,8 +168,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--arch", default="stvo")
     parser.add_argument("--flow", default="bf")
-    parser.add_argument("--only", nargs="*", default=[*CHOICES, *FLOWNET_CHOICES],
-                        choices=[*CHOICES, *FLOWNET_CHOICES])
+    parser.add_argument("--only", nargs="*", default=[*CHOICES, *FLOWNET_CHOICES, "d3 phases"],
+                        choices=[*CHOICES, *FLOWNET_CHOICES, "d3 phases"])
     args = parser.parse_args()
     params = Params.load(ROOT / "params.yaml")
     spec = params.train_data
@@ -144,15 +192,9 @@ def main() -> None:
                                               ROOT / experiments.frame_store(spec.name, validation))
                     per_seed.append({**errors, "val_pose": history[-1]["val_pose"],
                                      "seconds": round(time.perf_counter() - began, 1)})
-                row = {"choice": choice, "value": label, "seeds": args.seeds, "per_seed": per_seed}
-                for key in ("t_err_pct", "r_err_deg_per_m", "val_pose"):
-                    values = [s[key] for s in per_seed]
-                    row[key] = float(np.mean(values))
-                    row[f"{key}_std"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
-                rows.append(row)
-                print(f"{choice:12} {label:18} t {row['t_err_pct']:7.2f} ± {row['t_err_pct_std'] or 0:5.2f} %  "
-                      f"r {row['r_err_deg_per_m']:.4f}  val pose {row['val_pose']:.4g}  "
-                      f"({per_seed[0]['segments']} segments of {validation}, seeds {args.seeds})", flush=True)
+                rows.append(summary_row(choice, label, args.seeds, per_seed))
+        if "d3 phases" in args.only:
+            rows += phase_rows(params, args.flow, args.arch, args.seeds, Path(scratch))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(RESULTS) as tmp:
         tmp.write_text(json.dumps({"arch": args.arch, "flow": args.flow, "validation": validation,
