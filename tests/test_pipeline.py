@@ -266,7 +266,9 @@ def test_a_configuration_that_has_run_is_restored_not_recomputed(project):
     first = yaml.safe_load((project / FIRST_LOCK).read_text())["stages"]
     assert outputs(project) == {o["path"]: o.get("md5") for stage in first.values() for o in stage.get("outs", [])
                                 if not o["path"].endswith("/log.csv")}
-    assert seconds < 60
+    # `ran == []` is the evidence (no stage recomputed); the bound only catches a pathological restore. It is
+    # loose because the restore's wall time follows the machine's load (75 s beside two other pipelines here)
+    assert seconds < 240
 
 
 def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
