@@ -34,13 +34,30 @@ def module_file(root: Path, name: str) -> Path | None:
     return None
 
 
+def parse(path: Path) -> ast.Module:
+    """`path`'s syntax tree, parsed once per version of the file (its modification time and size)."""
+    stat = path.stat()
+    return _parsed(path, stat.st_mtime_ns, stat.st_size)
+
+
+@cache
+def _parsed(path: Path, mtime_ns: int, size: int) -> ast.Module:
+    return ast.parse(path.read_text())
+
+
+def imported_names(root: Path, path: Path) -> frozenset[str]:
+    """`imported_modules` of one version of a file (the closure walks the same files for every stage)."""
+    stat = path.stat()
+    return _imported(root, path, stat.st_mtime_ns, stat.st_size)
+
+
 @cache
 def lazy_homes(root: Path, package: str) -> dict[str, str]:
     """A package's PEP 562 table `_HOMES = {name: submodule}` (names imported on first use), or {}."""
     init = module_file(root, package)
     if init is None or init.name != "__init__.py":
         return {}
-    for node in ast.parse(init.read_text()).body:
+    for node in parse(init).body:
         if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "_HOMES" for t in node.targets):
             return ast.literal_eval(node.value)
     return {}
@@ -50,7 +67,7 @@ def lazy_homes(root: Path, package: str) -> dict[str, str]:
 def registry_homes(root: Path, package: str) -> frozenset[str]:
     """The modules named as `home` by the records a package's __init__ registers."""
     homes = set()
-    for node in ast.walk(ast.parse(module_file(root, package).read_text())):
+    for node in ast.walk(parse(module_file(root, package))):
         if isinstance(node, ast.Call) and getattr(node.func, "id", None) in RECORDS:
             home = next((k.value for k in node.keywords if k.arg == "home"), None) or node.args[2]
             homes.add(f"{package}.{ast.literal_eval(home)}")
@@ -63,7 +80,7 @@ def imported_modules(root: Path, path: Path) -> set[str]:
     the file's package."""
     package = path.relative_to(root).parent.parts
     names: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(parse(path)):
         if isinstance(node, ast.Import):
             names |= {alias.name for alias in node.names}
         elif isinstance(node, ast.ImportFrom):
@@ -80,6 +97,11 @@ def imported_modules(root: Path, path: Path) -> set[str]:
     return {name for name in names if module_file(root, name)}
 
 
+@cache
+def _imported(root: Path, path: Path, mtime_ns: int, size: int) -> frozenset[str]:
+    return frozenset(imported_modules(root, path))
+
+
 def closure(root: Path, module: str) -> set[str]:
     """Paths (relative to `root`) of every file that importing `module` runs."""
     files: set[str] = set()
@@ -91,7 +113,7 @@ def closure(root: Path, module: str) -> set[str]:
             relative = path.relative_to(root).as_posix()
             if relative not in files:
                 files.add(relative)
-                pending.extend(imported_modules(root, path))
+                pending.extend(imported_names(root, path))
     return files
 
 

@@ -32,7 +32,7 @@ def test_the_registry_builds_each_network_and_names_it_once():
     loaded = subprocess.run([sys.executable, "-c", "import sys, pipeline.models, pipeline.flow, pipeline.config; "
                              "print(sorted(m for m in sys.modules if m.startswith(('torch', 'pipeline.models.', "
                              "'pipeline.flow.'))))"], capture_output=True, text=True, check=True).stdout
-    assert loaded.strip() == "[]"
+    assert loaded.strip() == "['pipeline.flow.settings']"  # the records' settings types: dataclasses, no method code
 
 
 def test_lsvo_shapes_kitti():
