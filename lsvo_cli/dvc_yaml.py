@@ -82,16 +82,18 @@ def flow_stages(root: Path, checkpoints: dict[str, str]) -> dict[str, dict]:
 
 def run_stages(root: Path) -> dict[str, dict]:
     """train_<training> and predict_<training> for each training of the experiment table."""
+    # DVC's placeholders in the run's fields: its name and folders come out as dvc.yaml templates
+    runs = {t.name: Run("${item.flow}", "${item.arch}", t.name, "${item.seed}")  # type: ignore[arg-type]
+            for t in experiments.TRAININGS.values()}
     stages = {}
     for training in experiments.TRAININGS.values():
-        run = Run("${item.flow}", "${item.arch}", training.name, "${item.seed}")  # type: ignore[arg-type]  # DVC's placeholders
-        model = str(experiments.model_dir("${train_dataset}", run))
+        model = str(experiments.model_dir("${train_dataset}", runs[training.name]))
         stages[f"train_{training.name}"] = _stage(
-            root, RUN_MATRIX, f"lsvo train --run {run.name}",
+            root, RUN_MATRIX, f"lsvo train --run {runs[training.name].name}",
             [str(experiments.flow_store("${train_dataset}", "${item.flow}", v)) for v in training.train],
             list(TRAIN_PARAMS), [f"{model}/model.pt"], [{f"{model}/log.csv": {"x": "epoch"}}])
     for training in experiments.TRAININGS.values():
-        run = Run("${item.flow}", "${item.arch}", training.name, "${item.seed}")  # type: ignore[arg-type]
+        run = runs[training.name]
         stages[f"predict_{training.name}"] = _stage(
             root, RUN_MATRIX, f"lsvo predict --run {run.name}",
             [f"{experiments.model_dir('${train_dataset}', run)}/model.pt",
