@@ -62,16 +62,24 @@ study: install
 	PATH="$(abspath $(VENV))/bin:$$PATH" LSVO_STAGE_LOG="$(abspath benchmarks/results/pipeline_stages.jsonl)" \
 	  dvc exp run -S profile=study -S 'train.seeds=[0,1,2]'
 
-# ruff (pyproject.toml's rules) first; pytest exits 5 when it collects nothing: that is a failure here, loudly.
+# pytest with $(1) and the 25 slowest durations; its exit code 5 (nothing collected) is a failure here, loudly.
+PYTEST = $(PY) -m pytest -q --durations=25 $(1); rc=$$?; \
+  if [ $$rc -eq 5 ]; then echo "error: no tests collected (pytest $(1))" >&2; exit 1; fi; exit $$rc
+# The unit tier: everything but the tests marked slow (the end-to-end pipeline runs, the public FlowNet
+# files, the Dask process cluster), one pytest-xdist worker per CPU, each test file on one worker (its
+# module fixtures computed once); under 3 minutes on 2 cores. The slow tier runs one test at a time: each
+# is a pipeline that uses every core, and some hold wall-clock bounds.
+UNIT_TIER := -m "not slow" -n auto --dist loadfile
+
+# ruff (pyproject.toml's rules) first, then the unit tier, then the slow tier.
 test: install
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q --durations=25; rc=$$?; if [ $$rc -eq 5 ]; then echo "error: no tests collected" >&2; exit 1; fi; exit $$rc
+	$(call PYTEST,$(UNIT_TIER))
+	$(call PYTEST,-m slow)
 
-# The unit tier: everything but the tests marked slow (the end-to-end pipeline runs, the public FlowNet
-# files, the Dask process cluster); under 3 minutes on 2 cores.
 test-fast: install
 	$(PY) -m ruff check .
-	$(PY) -m pytest -q -m "not slow" --durations=25; rc=$$?; if [ $$rc -eq 5 ]; then echo "error: no tests collected" >&2; exit 1; fi; exit $$rc
+	$(call PYTEST,$(UNIT_TIER))
 
 bench: install
 	$(PY) -m benchmarks.run_all

@@ -775,6 +775,7 @@ stages:
       - pipeline/evaluation/__init__.py
       - pipeline/evaluation/aggregate.py
       - pipeline/evaluation/claims.py
+      - pipeline/evaluation/driving.py
       - pipeline/evaluation/ground_truth.py
       - pipeline/evaluation/odometry_io.py
       - pipeline/evaluation/plots.py

@@ -1,5 +1,6 @@
 """Driving figures of a drive (`pipeline.evaluation.driving`): exact values on constructed drives, KITTI's
-on its real ground truth, and the world benchmark's targets, which KITTI itself must meet."""
+on its real ground truth, and the world benchmark's targets, which KITTI itself must meet; the yaw response
+of an estimate, exact on a constructed one and near slope 1, bias 0 for real VO on KITTI."""
 
 from __future__ import annotations
 
@@ -7,9 +8,10 @@ import math
 
 import numpy as np
 import pytest
+from trajectories import turning as turning_drive
 
 from pipeline.errors import InputError
-from pipeline.evaluation.driving import FIGURES, driving_figures, frame_motions
+from pipeline.evaluation.driving import FIGURES, YawResponse, driving_figures, frame_motions, yaw_response
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -93,3 +95,35 @@ def test_kitti_ground_truth_and_the_world_targets(reference):
     assert f["stopped_pct"] == pytest.approx(0.56, abs=0.01) and f["vertical_per_forward"] == pytest.approx(-0.018, abs=0.001)
     assert f["speed_p50_kmh"] == pytest.approx(32.1, abs=0.1)
     assert all(meets(name, f[name]) for name in TARGETS), {n: f[n] for n in TARGETS if not meets(n, f[n])}
+
+
+def test_yaw_response_of_an_estimate_that_under_turns_with_a_bias():
+    true = [0.0, 0.1, -0.1, 2.0, 3.0, -2.0, -1.5, 0.5, 0.0, 4.0]
+    turning = [abs(g) > 1.0 for g in true]
+    # in the turns 0.6 g + 0.4; elsewhere a steady 0.15 deg to the right (where |g| < 0.25) or the truth (0.5)
+    estimated = [0.6 * g + 0.4 if turn else (0.15 if abs(g) < 0.25 else g) for g, turn in zip(true, turning)]
+    half = 5  # two sequences, pooled: the same fit as one
+    pairs = [(turning_drive(true[:half]), turning_drive(estimated[:half])),
+             (turning_drive(true[half:]), turning_drive(estimated[half:]))]
+    r = yaw_response(pairs)
+    assert (r.turning, r.straight) == (5, 4)
+    assert r.slope == pytest.approx(0.6, abs=1e-12) and r.bias_deg == pytest.approx(0.4, abs=1e-12)
+    assert r.straight_yaw_deg == pytest.approx(0.15, abs=1e-12)
+    perfect = yaw_response([(turning_drive(true), turning_drive(true))])
+    assert perfect.slope == pytest.approx(1.0, abs=1e-12) and perfect.bias_deg == pytest.approx(0.0, abs=1e-12)
+    # no turning frame: no fit, the straight frames' mean only
+    assert yaw_response([(turning_drive([0.0, 0.0]), turning_drive([0.3, 0.1]))]) == YawResponse(
+        0, None, None, 2, pytest.approx(0.2, abs=1e-12))
+    with pytest.raises(InputError, match=r"ground truth of shape \(3, 4, 4\) and estimate of shape \(4, 4, 4\)"):
+        yaw_response([(turning_drive([0.0, 1.0]), turning_drive([0.0, 1.0, 2.0]))])
+
+
+def test_yaw_response_of_real_vo_on_kitti(reference):
+    """ORB-SLAM2 on KITTI 00 and the VO examples on 09 and 10 follow the turns: slope within 0.4 % of 1."""
+    from pipeline.datasets.kitti import read_poses
+
+    folder = reference / "kitti_trajectories"
+    for name, estimate, turning in (("00", "orbslam2", 879), ("09", "vo_example", 387), ("10", "vo_example", 165)):
+        r = yaw_response([(read_poses(folder / f"{name}_gt.txt"), read_poses(folder / f"{name}_{estimate}.txt"))])
+        assert r.turning == turning and r.slope == pytest.approx(1.0, abs=0.004), name
+        assert abs(r.bias_deg) < 0.003 and abs(r.straight_yaw_deg) < 0.025, name

@@ -132,16 +132,16 @@ def test_kitti_metric_after_alignment(results):
 
 def test_report_fields_equal_evo(results, evo_paths):
     """The report's fixed numbers come from the estimate as given, whatever the alignment asked for."""
+    evo_rmse = {align: evo_statistics(metrics.APE(PoseRelation.translation_part), evo_aligned(evo_paths, align))["rmse"]
+                for align in ("none", "se3", "sim3")}
+    evo_rmse.update({relation: evo_statistics(metrics.RPE(relation, 1, Unit.frames), evo_paths)["rmse"]
+                     for relation in (PoseRelation.translation_part, PoseRelation.rotation_angle_deg)})
     for method in ALIGNMENTS:
         result = results[method]
-        for ours, align in ((result.ate_unaligned_rmse_m, "none"), (result.ate_se3_rmse_m, "se3"),
-                            (result.ate_sim3_rmse_m, "sim3")):
-            ape = evo_statistics(metrics.APE(PoseRelation.translation_part), evo_aligned(evo_paths, align))
-            assert ours == pytest.approx(ape["rmse"], abs=1e-9), (method, align)
-        for ours, relation in ((result.rpe_t_rmse_m, PoseRelation.translation_part),
-                               (result.rpe_r_rmse_deg, PoseRelation.rotation_angle_deg)):
-            rpe = evo_statistics(metrics.RPE(relation, 1, Unit.frames), evo_paths)
-            assert ours == pytest.approx(rpe["rmse"], abs=1e-9)
+        for ours, key in ((result.ate_unaligned_rmse_m, "none"), (result.ate_se3_rmse_m, "se3"),
+                          (result.ate_sim3_rmse_m, "sim3"), (result.rpe_t_rmse_m, PoseRelation.translation_part),
+                          (result.rpe_r_rmse_deg, PoseRelation.rotation_angle_deg)):
+            assert ours == pytest.approx(evo_rmse[key], abs=1e-9), (method, key)
 
 
 def test_tum_files_read_by_evo(files, pairs, tmp_path, reference):

@@ -12,12 +12,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from trajectories import drive
+from trajectories import drive, turning
 
 from pipeline.evaluation import kitti_metric as km
 from pipeline.evaluation.claims import ONE_SEED, compare, paired_columns
+from pipeline.evaluation.driving import yaw_response
 from pipeline.evaluation.report import build_report
-from pipeline.evaluation.report_table import METHODS, RunResult, over_seeds
+from pipeline.evaluation.report_table import METHODS, YAW_HEADER, RunResult, over_seeds
 from pipeline.evaluation.results import EvaluationFailure
 from pipeline.experiments import runs
 
@@ -111,11 +112,44 @@ def test_metrics_json_equals_inputs(report):
     metrics = json.loads(report["paths"]["metrics.json"].read_text())
     assert list(metrics) == ["configuration", "d1", "d2 + blur", "claims"]
     assert "ST-VO (Flow)" not in metrics["d1"] and "geometric" not in metrics["d2 + blur"]
+    trajectories = {r.method: r.trajectories for r in report["results"] if r.variant == "d1"}
     for method, evaluation in report["evaluations"].items():
         entry = metrics["d1"][method]
+        yaw = yaw_response(list(trajectories[method].values()))
+        assert entry.pop("yaw") == {"turning": yaw.turning, "slope": yaw.slope, "bias_deg": yaw.bias_deg,
+                                    "straight_yaw_deg": yaw.straight_yaw_deg}
         assert entry == {"t_err_pct": evaluation.t_err_pct, "r_err_deg_per_m": evaluation.r_err_deg_per_m,
                          "segments": evaluation.segments}
+    assert "yaw" not in metrics["d2 + blur"]["LS-VO (BF)"]  # a run without trajectories
     assert metrics["d2 + blur"]["LS-VO (BF)"]["t_err_pct"] == report["evaluations"]["geometric"].t_err_pct
+
+
+def test_yaw_tables(report, tmp_path):
+    """A yaw table per variant with trajectories, a row per method that has them: the response's numbers,
+    mean ± std over seeds."""
+    markdown = report["paths"]["report.md"].read_text()
+    captions = [line for line in markdown.splitlines() if "yaw response" in line]
+    assert len(captions) == 1 and captions[0].startswith("## d1: yaw response")  # d2 + blur has no trajectories
+
+    true = 3.0 * np.sin(np.arange(300) / 15.0)  # turns both ways up to 3 deg a frame
+    gt = turning(true)
+    answers = {("LS-VO (BF)", 0): 0.5 * true + 0.2, ("LS-VO (BF)", 1): 0.5 * true + 0.4,
+               ("constant velocity", None): true}
+    results = [RunResult(method, "d1", km.evaluate_sequences({"09": (gt, est := turning(yaws))}), {"09": (gt, est)},
+                         seed=seed) for (method, seed), yaws in answers.items()]
+    markdown = build_report(results, tmp_path, dataset="kitti", title="t", trained=TRAINED)["report.md"].read_text()
+    caption = next(line for line in markdown.splitlines() if "yaw response" in line)
+    block = markdown.split(caption)[1].split("## ")[0]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in block.splitlines() if line.startswith("| ")]
+    turns, straight = int(np.sum(np.abs(true) > 1.0)), np.abs(true) < 0.25
+    on_straights = float(np.mean(true[straight]))  # the truth's own small turns there
+    assert rows == [YAW_HEADER,
+                    ["LS-VO (BF)", str(turns), "0.500 ± 0.000", "0.300 ± 0.141", str(straight.sum()),
+                     f"{0.5 * on_straights + 0.3:.3f} ± 0.141"],
+                    ["constant velocity", str(turns), "1.000", "0.000", str(straight.sum()), f"{on_straights:.3f}"]]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())["d1"]
+    assert metrics["LS-VO (BF)"]["yaw"] == pytest.approx({"turning": turns, "slope": 0.5, "bias_deg": 0.3,
+                                                          "straight_yaw_deg": 0.5 * on_straights + 0.3}, abs=1e-9)
 
 
 def test_csv_rows(report):

@@ -26,3 +26,14 @@ def drive(n: int = 1100) -> np.ndarray:
     poses[:, :3, :3] = yaw(0.5 * np.sin(np.arange(n) / 120.0))
     poses[1:, :3, 3] = np.cumsum(poses[:-1, :3, 2], axis=0)
     return poses
+
+
+def turning(yaws_deg: np.ndarray, step: float = 1.0) -> np.ndarray:
+    """(n + 1, 4, 4) drive whose frame k+1 is `step` m ahead of frame k, turned by yaws_deg[k] (right positive)."""
+    motions = np.repeat(np.eye(4)[None], len(yaws_deg), axis=0)
+    motions[:, :3, :3] = yaw(np.radians(np.asarray(yaws_deg, dtype=np.float64)))
+    motions[:, 2, 3] = step
+    poses = [np.eye(4)]
+    for motion in motions:
+        poses.append(poses[-1] @ motion)
+    return np.stack(poses)

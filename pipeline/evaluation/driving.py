@@ -18,11 +18,21 @@ frame k+1 in camera k, ``M_k = inv(P_k) P_{k+1} = [R | t]``, in camera axes (x r
 * ``distance_km``: the sum of the steps; ``pairs``: N - 1.
 
 Several drives pool their frames (`driving_figures` of a list), as the sequences of a split would.
+
+How an estimate follows the drive's turns (`yaw_response` of (ground truth, estimate) pairs, frames pooled):
+with ``g_k`` the true and ``e_k`` the estimated yaw of frame k (deg, as above),
+
+* ``slope``, ``bias_deg``: the least-squares line ``e = slope g + bias`` over the *turning* frames,
+  ``|g_k| > TURNING_DEG``: slope 1 and bias 0 follow every turn; slope < 1 under-turns; a bias turns one
+  way whatever the road does (a network that learned the mean training motion);
+* ``straight_yaw_deg``: the mean of ``e_k`` over the *straight* frames, ``|g_k| < STRAIGHT_DEG``: how far
+  the estimate turns per frame where the road runs straight (0 for a perfect estimate).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,6 +40,7 @@ from pipeline.errors import InputError
 from pipeline.geometry import relative_pose
 
 STOPPED_M = 0.05
+TURNING_DEG, STRAIGHT_DEG = 1.0, 0.25
 FIGURES: tuple[str, ...] = (
     "yaw_p95_deg", "yaw_over_2deg_pct", "left_over_1deg_pct", "right_over_1deg_pct", "stopped_pct",
     "vertical_per_forward", "lateral_per_yaw_m", "pitch_p95_deg", "roll_p95_deg",
@@ -45,12 +56,17 @@ def frame_motions(poses: np.ndarray) -> np.ndarray:
     return relative_pose(poses[:-1], poses[1:])
 
 
+def yaw_deg(motions: np.ndarray) -> np.ndarray:
+    """(M, 4, 4) frame motions -> (M,) yaw about the camera's y axis (deg, positive to the right)."""
+    return np.degrees(np.arctan2(motions[:, 0, 2], motions[:, 2, 2]))
+
+
 def driving_figures(drives: Sequence[np.ndarray], fps: float = 10.0) -> dict[str, float]:
     """The module's figures of one or several drives (each (N, 4, 4)), frames pooled."""
     motions = np.concatenate([frame_motions(poses) for poses in drives])
     rot, t = motions[:, :3, :3], motions[:, :3, 3]
     step = np.linalg.norm(t, axis=1)
-    yaw = np.degrees(np.arctan2(rot[:, 0, 2], rot[:, 2, 2]))
+    yaw = yaw_deg(motions)
     pitch = np.degrees(np.arcsin(np.clip(-rot[:, 1, 2], -1.0, 1.0)))
     roll = np.degrees(np.arctan2(rot[:, 1, 0], rot[:, 1, 1]))
     moving = step >= STOPPED_M
@@ -80,3 +96,32 @@ def driving_figures(drives: Sequence[np.ndarray], fps: float = 10.0) -> dict[str
         "distance_km": float(step.sum()) / 1000,
         "pairs": float(len(motions)),
     }
+
+
+@dataclass(frozen=True)
+class YawResponse:
+    """How an estimate's per-frame yaw follows the truth's (module docstring): the fit over `turning`
+    frames (None with fewer than 2 distinct true yaws), the mean over `straight` frames (None without any)."""
+
+    turning: int
+    slope: float | None
+    bias_deg: float | None
+    straight: int
+    straight_yaw_deg: float | None
+
+
+def yaw_response(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> YawResponse:
+    """The YawResponse of (ground truth (N, 4, 4), estimate (N, 4, 4)) pairs, frames pooled."""
+    true, estimated = [], []
+    for gt, est in pairs:
+        if np.shape(gt) != np.shape(est):
+            raise InputError(f"ground truth of shape {np.shape(gt)} and estimate of shape {np.shape(est)} differ")
+        true.append(yaw_deg(frame_motions(gt)))
+        estimated.append(yaw_deg(frame_motions(est)))
+    g, e = np.concatenate(true), np.concatenate(estimated)
+    turning, straight = np.abs(g) > TURNING_DEG, np.abs(g) < STRAIGHT_DEG
+    slope = bias = None
+    if len(np.unique(g[turning])) >= 2:
+        slope, bias = (float(v) for v in np.polyfit(g[turning], e[turning], 1))
+    return YawResponse(int(turning.sum()), slope, bias, int(straight.sum()),
+                       float(np.mean(e[straight])) if straight.any() else None)

@@ -7,8 +7,9 @@ table's runs behind the learned columns. Output in ``out_dir``:
   the claims (``claims``);
 * ``metrics.json``: ``{"configuration": ..., variant: {method: {"t_err_pct", "r_err_deg_per_m",
   "segments"[, "seeds", "t_err_pct_std", "r_err_deg_per_m_std", "t_err_pct_per_seed",
-  "r_err_deg_per_m_per_seed"]}}, "claims": [...]}`` for ``dvc metrics show`` (failed and missing
-  runs are absent; the seed fields with several seeds);
+  "r_err_deg_per_m_per_seed"], "yaw": {"turning", "slope", "bias_deg", "straight_yaw_deg"}}}, "claims":
+  [...]}`` for ``dvc metrics show`` (failed and missing runs are absent; the seed fields with several
+  seeds; yaw: ``driving.yaw_response``, its means over seeds, where the runs have trajectories);
 * ``errors_by_length.csv``, ``errors_by_speed.csv``: long format for ``dvc plots`` (one row per
   variant, method and length / speed bin, of the first seed).
 """
@@ -20,7 +21,9 @@ import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from pipeline.evaluation.aggregate import spread
 from pipeline.evaluation.claims import claims, verdicts
+from pipeline.evaluation.driving import YawResponse
 from pipeline.evaluation.report_pages import figures, html_page, loss_figures, markdown
 from pipeline.evaluation.report_table import Cell, Grid, RunResult, grid, tables
 from pipeline.evaluation.results import CENTRES, Axis
@@ -39,13 +42,25 @@ def _metrics_entry(cell: Cell) -> dict:
     return entry
 
 
+def _yaw_entry(responses: Sequence[YawResponse]) -> dict:
+    """A method's yaw response in metrics.json: the truth's turning frames and the seeds' mean of each number."""
+    def mean(values: list[float | None]) -> float | None:
+        return None if any(v is None for v in values) else spread(values).mean
+
+    return {"turning": responses[0].turning, "slope": mean([r.slope for r in responses]),
+            "bias_deg": mean([r.bias_deg for r in responses]),
+            "straight_yaw_deg": mean([r.straight_yaw_deg for r in responses])}
+
+
 def _metrics(grid: Grid) -> dict:
-    """{variant: {method: _metrics_entry}} of every cell with numbers."""
+    """{variant: {method: _metrics_entry (+ its yaw entry)}} of every cell with numbers."""
     out: dict = {}
     for variant in grid.variants:
         for method in grid.methods:
             if isinstance(cell := grid.cell(variant, method), Cell):
-                out.setdefault(variant, {})[method] = _metrics_entry(cell)
+                entry = out.setdefault(variant, {})[method] = _metrics_entry(cell)
+                if responses := grid.yaw(variant, method):
+                    entry["yaw"] = _yaw_entry(responses)
     return out
 
 

@@ -5,6 +5,10 @@ Input: a list of ``RunResult`` (one method on one test variant, one seed). A ``G
 appended as seen). A cell is a ``Cell`` (numbers), an ``EvaluationFailure`` (shown "fail") or None
 (not run, "–"); over several seeds a Cell holds the mean of each number and the spread of t and r.
 
+The yaw tables (one per variant) give each method's ``driving.yaw_response`` over the variant's sequences:
+how its per-frame yaw follows the truth's in the turns (slope, bias) and on the straights (mean yaw);
+``mean ± std`` over seeds.
+
 Table cells are ``t / r`` (translation %, rotation deg/m, pooled over the variant's sequences;
 ``t ± std / r ± std`` over seeds); the best t and the best r of each row are bold (ties all bold,
 compared as printed); "n/a" where no sequence reached 100 m.
@@ -18,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.evaluation.aggregate import spread
+from pipeline.evaluation.driving import STRAIGHT_DEG, TURNING_DEG, YawResponse, yaw_response
 from pipeline.evaluation.results import Errors, Evaluation, EvaluationFailure, Spread
 from pipeline.experiments import TEST_VARIANTS, variant_label
 
@@ -118,6 +123,13 @@ class Grid:
         entries = [run.evaluation if sequence is None else run.evaluation.sequences.get(sequence) for run in runs]
         return over_seeds(entries) if entries and all(entry is not None for entry in entries) else None
 
+    def yaw(self, variant: str, method: str) -> list[YawResponse]:
+        """The yaw response of each seed's run with trajectories (none for a failure or a missing run)."""
+        runs = self.runs.get((variant, method), [])
+        if not runs or any(run.failed or not run.trajectories for run in runs):
+            return []
+        return [yaw_response(list(run.trajectories.values())) for run in runs]
+
     def sequences(self, variant: str) -> list[str]:
         runs = [run for (v, _), group in self.runs.items() if v == variant for run in group if not run.failed]
         return sorted({name for run in runs for name in run.evaluation.sequences})
@@ -196,8 +208,30 @@ def _segments(cells: Sequence[Outcome]) -> tuple[Piece, ...]:
     return _plain(", ".join(str(n) for n in sorted(counts)) if counts else MISSING)
 
 
+YAW_DIGITS = 3
+YAW_HEADER = ["method", f"turning frames (true yaw over {TURNING_DEG:g} deg either way)", "slope", "bias [deg]",
+              f"straight frames (true yaw under {STRAIGHT_DEG:g} deg)", "mean yaw there [deg/frame]"]
+
+
+def _over_seeds(values: Sequence[float | None]) -> str:
+    """One seed's value, or mean ± std of several; "–" where a seed has none."""
+    if any(v is None for v in values):
+        return MISSING
+    if len(values) == 1:
+        return number(values[0], YAW_DIGITS)
+    s = spread(list(values))
+    return f"{number(s.mean, YAW_DIGITS)} ± {number(s.std, YAW_DIGITS)}"
+
+
+def yaw_rows(responses: Sequence[YawResponse]) -> list[str]:
+    """A yaw table's cells (after the method) of one method's seeds; frame counts are the truth's, one per row."""
+    return [str(responses[0].turning), _over_seeds([r.slope for r in responses]),
+            _over_seeds([r.bias_deg for r in responses]), str(responses[0].straight),
+            _over_seeds([r.straight_yaw_deg for r in responses])]
+
+
 def tables(grid: Grid) -> list[Table]:
-    """The main table, then per variant the per-sequence table and the secondary numbers."""
+    """The main table, then per variant the per-sequence table, the secondary numbers and the yaw response."""
     def row(label: str, cells: list[Outcome]) -> list[tuple[Piece, ...]]:
         return [_plain(label), _segments(cells), *_row_cells(cells)]
 
@@ -215,4 +249,11 @@ def tables(grid: Grid) -> list[Table]:
         if rows:
             caption = f"{variant}: secondary numbers (not the KITTI metric), RMSE over all frames"
             out.append(Table(caption, ["method", *(header for header, _, _ in SECONDARY)], rows))
+    for variant in grid.variants:
+        rows = [[_plain(m), *map(_plain, yaw_rows(responses))] for m in grid.methods
+                if (responses := grid.yaw(variant, m))]
+        if rows:
+            caption = (f"{variant}: yaw response, estimated per-frame yaw against the true one (the line "
+                       "e = slope g + bias over the turning frames; 1 and 0 follow every turn)")
+            out.append(Table(caption, YAW_HEADER, rows))
     return out
