@@ -3,7 +3,7 @@
 For the profile of params.yaml (or --profile), the synthetic world's training, validation and test
 drives (`sequence_trajectory`: the poses `lsvo data` renders, nothing rendered here) against real KITTI
 ground truth (`../shared/reference/kitti_trajectories` 00, 09, 10: 6.3 km), on every figure of
-`pipeline.evaluation.driving` and against the range the world should meet (the world issue's targets;
+`pipeline.evaluation.driving` and against the range the world should meet (`driving.TARGETS`;
 a dash where none is set). A synthetic cell is marked `*` where it falls outside that range.
 
     .venv/bin/python -m benchmarks.world_motion [--profile study] [--kitti PATH]
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import tempfile
 from pathlib import Path
 
@@ -23,20 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "world_motion.json"
 KITTI = ROOT.parent / "shared" / "reference" / "kitti_trajectories"
 KITTI_SEQUENCES = ("00", "09", "10")
-# figure -> (low, high) the world's drives should fall in: KITTI's range on each (None: no bound).
-TARGETS = {
-    "yaw_p95_deg": (2.2, None), "yaw_over_2deg_pct": (6.0, None), "left_over_1deg_pct": (4.0, None),
-    "right_over_1deg_pct": (4.0, None), "stopped_pct": (None, 3.0), "vertical_per_forward": (-0.03, -0.008),
-    "lateral_per_yaw_m": (0.7, 1.6), "pitch_p95_deg": (0.2, None), "roll_p95_deg": (0.15, None),
-}
-
-
-def meets(figure: str, value: float) -> bool:
-    """Whether `value` lies in the figure's target range (always, where there is none)."""
-    low, high = TARGETS.get(figure, (None, None))
-    return not math.isnan(value) and (low is None or value >= low) and (high is None or value <= high)
-
-
 def world_columns(params_path: Path, profile: str | None) -> dict[str, dict[str, float]]:
     """{'synthetic train 00-06': figures, ...} of the profile's synthetic world."""
     import yaml
@@ -82,15 +67,13 @@ def main() -> None:
     parser.add_argument("--profile", help="another profile of params.yaml (default: its own)")
     parser.add_argument("--kitti", type=Path, default=KITTI, help="folder of KITTI NN_gt.txt pose files")
     args = parser.parse_args()
-    from pipeline.evaluation.driving import FIGURES
+    from pipeline.evaluation.driving import FIGURES, TARGETS, meets, target_text
 
     columns = {**kitti_column(args.kitti), **world_columns(args.params, args.profile)}
     names = list(columns)
     print(f"{'figure':<24}" + "".join(f"{n:>30}" for n in names) + f"{'target':>18}")
     for figure in FIGURES:
-        low, high = TARGETS.get(figure, (None, None))
-        target = "-" if low is None and high is None else (
-            f">= {low}" if high is None else f"<= {high}" if low is None else f"{low} .. {high}")
+        target = target_text(figure)
         cells = []
         for name in names:
             value = columns[name][figure]

@@ -15,8 +15,9 @@ from pipeline.evaluation.report_table import RunResult
 from pipeline.evaluation.results import EvaluationFailure
 from pipeline.io import sha256_file
 from pipeline.references.status import STATUS_NAME, read_status
+from pipeline.variants import EVERY_FRAME
 from pipeline.versions import library_versions
-from stages.common import log
+from stages.common import log, recording_fps
 
 
 def configuration(params: Params, facts: dict[str, dict]) -> dict:
@@ -91,5 +92,6 @@ def run(params: Params) -> None:
     colours |= {history_key(run): colours[run.label] for run in runs}
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
                          f"LS-VO reproduction on {spec.name} ({params.profile} profile)",
-                         configuration(params, facts), histories(runs, facts), trained=runs, colours=colours)
+                         configuration(params, facts), histories(runs, facts), trained=runs, colours=colours,
+                         drives=gt.get(EVERY_FRAME, {}), fps=recording_fps(spec))
     log.info("report: %s", ", ".join(str(p) for p in paths.values()))

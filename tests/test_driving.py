@@ -84,8 +84,8 @@ def test_motions_and_bad_drives():
 def test_kitti_ground_truth_and_the_world_targets(reference):
     """Real KITTI 00 + 09 + 10: the figures the world issue measured, and every target of the world
     benchmark inside KITTI's own range (a target KITTI misses would ask the world for the impossible)."""
-    from benchmarks.world_motion import TARGETS, meets
     from pipeline.datasets.kitti import read_poses
+    from pipeline.evaluation.driving import TARGETS, meets
 
     drives = [read_poses(reference / "kitti_trajectories" / f"{name}_gt.txt") for name in ("00", "09", "10")]
     f = driving_figures(drives)

@@ -12,7 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from trajectories import drive, turning
+from trajectories import drive, straight, turning
 
 from pipeline.evaluation import kitti_metric as km
 from pipeline.evaluation.claims import ONE_SEED, compare, paired_columns
@@ -150,6 +150,26 @@ def test_yaw_tables(report, tmp_path):
     metrics = json.loads((tmp_path / "metrics.json").read_text())["d1"]
     assert metrics["LS-VO (BF)"]["yaw"] == pytest.approx({"turning": turns, "slope": 0.5, "bias_deg": 0.3,
                                                           "straight_yaw_deg": 0.5 * on_straights + 0.3}, abs=1e-9)
+
+
+def test_drive_table_marks_the_figures_outside_kittis_range(tmp_path):
+    from pipeline.evaluation.driving import TARGETS, driving_figures
+
+    drives = {"10": turning(3.0 * np.sin(np.arange(300) / 15.0)), "08": straight(101)}
+    gt = drives["08"]
+    results = [RunResult("zero motion", "d1", km.evaluate_sequences({"08": (gt, gt)}), {"08": (gt, gt)})]
+    markdown = build_report(results, tmp_path, "kitti", "t", drives=drives, fps=10.0)["report.md"].read_text()
+    block = markdown.split("## The test drives against KITTI's range")[1].split("## ")[0]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in block.splitlines() if line.startswith("| ")]
+    assert rows[0] == ["drive", "km", *(f"{f} ({rng})" for f, rng in zip(TARGETS, [
+        ">= 2.2", ">= 6.0", ">= 4.0", ">= 4.0", "<= 3.0", "-0.03 .. -0.008", "0.7 .. 1.6", ">= 0.2", ">= 0.15"])),
+        "in KITTI's range"]
+    assert [row[0] for row in rows[1:]] == ["08", "10", "all, pooled"]
+    # a level straight drive at 36 km/h: only "no stops" in range; its lateral step per yaw has no turn (nan)
+    assert rows[1][1] == "0.10" and rows[1][2:] == ["0.000 *", "0.000 *", "0.000 *", "0.000 *", "0.000",
+                                                    "0.000 *", "nan *", "0.000 *", "0.000 *", "1 of 9"]
+    turns = driving_figures([drives["10"]])
+    assert rows[2][2] == f"{turns['yaw_p95_deg']:.3f}" and turns["yaw_p95_deg"] > 2.2  # in range: no mark
 
 
 def test_csv_rows(report):

@@ -230,6 +230,13 @@ def test_report_leads_with_the_evaluations(evaluated):
     assert metrics["d1"]["zero motion"]["t_err_pct"] == pytest.approx(zero.t_err_pct)
     text = (folder / "report.md").read_text()
     assert text.index("KITTI error, pooled") < text.index("per sequence") and "ST-VO (DIS)" in text
+    # the zero-motion reference never turns: no yaw on the straights (the tiny drives have no turning frame)
+    assert metrics["d1"]["zero motion"]["yaw"] == {"turning": 0, "slope": None, "bias_deg": None,
+                                                   "straight_yaw_deg": 0.0}
+    # the test drives at every frame against KITTI's range
+    drives = text.split("## The test drives against KITTI's range")[1].split("## ")[0]
+    rows = [line.split("|")[1].strip() for line in drives.splitlines() if line.startswith("| ")]
+    assert rows == ["drive", "09"]  # one test drive: no pooled row
     assert (folder / "report.html").read_text().startswith("<!DOCTYPE html>")
 
 

@@ -154,9 +154,10 @@ def test_ground_depth_matches_camera_height(tiny):
 
 def test_the_world_drives_like_kitti():
     """Every split of the configured world (training, validation, test drives, as `lsvo data` renders them)
-    meets every KITTI range of benchmarks/world_motion.py: turns both ways as sharp and as often as KITTI's,
+    meets every KITTI range of `driving.TARGETS`: turns both ways as sharp and as often as KITTI's,
     few stops, the camera pitched down and ahead of the axle, road shake."""
-    from benchmarks.world_motion import TARGETS, meets, world_columns
+    from benchmarks.world_motion import world_columns
+    from pipeline.evaluation.driving import TARGETS, meets
 
     columns = world_columns(Path(__file__).resolve().parents[1] / "params.yaml", None)
     assert len(columns) == 3

@@ -18,6 +18,8 @@ frame k+1 in camera k, ``M_k = inv(P_k) P_{k+1} = [R | t]``, in camera axes (x r
 * ``distance_km``: the sum of the steps; ``pairs``: N - 1.
 
 Several drives pool their frames (`driving_figures` of a list), as the sequences of a split would.
+``TARGETS`` holds the range a drive should fall in to drive like KITTI on each figure (the world issue's,
+inside KITTI 00 + 09 + 10's own figures: tests/test_driving.py), read by the world benchmark and the report.
 
 How an estimate follows the drive's turns (`yaw_response` of (ground truth, estimate) pairs, frames pooled):
 with ``g_k`` the true and ``e_k`` the estimated yaw of frame k (deg, as above),
@@ -31,6 +33,7 @@ with ``g_k`` the true and ``e_k`` the estimated yaw of frame k (deg, as above),
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -46,6 +49,27 @@ FIGURES: tuple[str, ...] = (
     "vertical_per_forward", "lateral_per_yaw_m", "pitch_p95_deg", "roll_p95_deg",
     "speed_p5_kmh", "speed_p50_kmh", "speed_p95_kmh", "distance_km", "pairs",
 )
+
+# figure -> (low, high) a drive should fall in to drive like KITTI (None: no bound on that side)
+TARGETS: dict[str, tuple[float | None, float | None]] = {
+    "yaw_p95_deg": (2.2, None), "yaw_over_2deg_pct": (6.0, None), "left_over_1deg_pct": (4.0, None),
+    "right_over_1deg_pct": (4.0, None), "stopped_pct": (None, 3.0), "vertical_per_forward": (-0.03, -0.008),
+    "lateral_per_yaw_m": (0.7, 1.6), "pitch_p95_deg": (0.2, None), "roll_p95_deg": (0.15, None),
+}
+
+
+def meets(figure: str, value: float) -> bool:
+    """Whether `value` lies in the figure's target range (always, where there is none; never when NaN)."""
+    low, high = TARGETS.get(figure, (None, None))
+    return not math.isnan(value) and (low is None or value >= low) and (high is None or value <= high)
+
+
+def target_text(figure: str) -> str:
+    """The figure's range as text: '>= 2.2', '<= 3.0', '-0.03 .. -0.008', or '-' without one."""
+    low, high = TARGETS.get(figure, (None, None))
+    if low is None and high is None:
+        return "-"
+    return f">= {low}" if high is None else f"<= {high}" if low is None else f"{low} .. {high}"
 
 
 def frame_motions(poses: np.ndarray) -> np.ndarray:

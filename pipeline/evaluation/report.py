@@ -3,8 +3,8 @@
 Input: a list of ``report_table.RunResult`` (one method on one test variant) and the experiment
 table's runs behind the learned columns. Output in ``out_dir``:
 
-* ``report.html``, ``report.md``: the pages (``report_pages``) of the tables (``report_table``) and
-  the claims (``claims``);
+* ``report.html``, ``report.md``: the pages (``report_pages``) of the tables (``report_table``: the
+  results, the yaw responses, the test drives against KITTI's range) and the claims (``claims``);
 * ``metrics.json``: ``{"configuration": ..., variant: {method: {"t_err_pct", "r_err_deg_per_m",
   "segments"[, "seeds", "t_err_pct_std", "r_err_deg_per_m_std", "t_err_pct_per_seed",
   "r_err_deg_per_m_per_seed"], "yaw": {"turning", "slope", "bias_deg", "straight_yaw_deg"}}}, "claims":
@@ -21,11 +21,13 @@ import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import numpy as np
+
 from pipeline.evaluation.aggregate import spread
 from pipeline.evaluation.claims import claims, verdicts
 from pipeline.evaluation.driving import YawResponse
 from pipeline.evaluation.report_pages import figures, html_page, loss_figures, markdown
-from pipeline.evaluation.report_table import Cell, Grid, RunResult, grid, tables
+from pipeline.evaluation.report_table import Cell, Grid, RunResult, drive_table, grid, tables
 from pipeline.evaluation.results import CENTRES, Axis
 from pipeline.experiments import Run
 from pipeline.io import atomic_path
@@ -83,7 +85,8 @@ def _write_text(path: Path, text: str) -> None:
 def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, title: str,
                  configuration: Mapping | None = None,
                  histories: Mapping[str, Mapping[str, Sequence[Mapping]]] | None = None,
-                 trained: Sequence[Run] = (), colours: Mapping[str, str] | None = None) -> dict[str, Path]:
+                 trained: Sequence[Run] = (), colours: Mapping[str, str] | None = None,
+                 drives: Mapping[str, np.ndarray] | None = None, fps: float = 10.0) -> dict[str, Path]:
     """Write report.html, report.md, metrics.json and the two CSVs into out_dir; return their paths.
 
     configuration: what produced the results (profile, seeds, epochs, versions, ...), shown last in
@@ -92,10 +95,11 @@ def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, titl
     histories: {training set: {'LS-VO (BF) s0': per-epoch loss rows}}, drawn as training and validation curves.
     trained: the runs (`experiments.runs`) of the learned columns: which columns are learned and which
     LS-VO column pairs with which ST-VO column in the claims. colours: {column or history key: colour} of
-    the figures (`experiments.colours`; others from a fallback cycle).
+    the figures (`experiments.colours`; others from a fallback cycle). drives: {sequence: (N, 4, 4) ground
+    truth at every frame, `fps` frames a second} of the test drives, tabled against KITTI's range.
     """
     table = grid(results)
-    pages = tables(table)
+    pages = tables(table) + ([drive_table(drives, fps)] if drives else [])
     configuration = dict(configuration or {})
     found = claims(table, trained)
     said = verdicts(found)

@@ -9,6 +9,9 @@ The yaw tables (one per variant) give each method's ``driving.yaw_response`` ove
 how its per-frame yaw follows the truth's in the turns (slope, bias) and on the straights (mean yaw);
 ``mean ± std`` over seeds.
 
+The drive table gives the test drives' figures (``driving.driving_figures``) against KITTI's range
+(``driving.TARGETS``): a row per drive and one of all of them pooled, ``*`` where a figure falls outside.
+
 Table cells are ``t / r`` (translation %, rotation deg/m, pooled over the variant's sequences;
 ``t ± std / r ± std`` over seeds); the best t and the best r of each row are bold (ties all bold,
 compared as printed); "n/a" where no sequence reached 100 m.
@@ -22,7 +25,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.evaluation.aggregate import spread
-from pipeline.evaluation.driving import STRAIGHT_DEG, TURNING_DEG, YawResponse, yaw_response
+from pipeline.evaluation.driving import (
+    STRAIGHT_DEG,
+    TARGETS,
+    TURNING_DEG,
+    YawResponse,
+    driving_figures,
+    meets,
+    target_text,
+    yaw_response,
+)
 from pipeline.evaluation.results import Errors, Evaluation, EvaluationFailure, Spread
 from pipeline.experiments import TEST_VARIANTS, variant_label
 
@@ -257,3 +269,17 @@ def tables(grid: Grid) -> list[Table]:
                        "e = slope g + bias over the turning frames; 1 and 0 follow every turn)")
             out.append(Table(caption, YAW_HEADER, rows))
     return out
+
+
+def drive_table(drives: Mapping[str, np.ndarray], fps: float) -> Table:
+    """The drives' ({name: (N, 4, 4) ground-truth poses at `fps`}) figures against KITTI's range."""
+    def row(label: str, figures: Mapping[str, float]) -> list[tuple[Piece, ...]]:
+        cells = [_plain(f"{figures[f]:.3f}" + ("" if meets(f, figures[f]) else " *")) for f in TARGETS]
+        met = sum(meets(f, figures[f]) for f in TARGETS)
+        return [_plain(label), _plain(f"{figures['distance_km']:.2f}"), *cells, _plain(f"{met} of {len(TARGETS)}")]
+
+    rows = [row(name, driving_figures([poses], fps)) for name, poses in sorted(drives.items())]
+    if len(drives) > 1:
+        rows.append(row("all, pooled", driving_figures([drives[name] for name in sorted(drives)], fps)))
+    return Table("The test drives against KITTI's range (pipeline.evaluation.driving; * outside the range)",
+                 ["drive", "km", *(f"{f} ({target_text(f)})" for f in TARGETS), "in KITTI's range"], rows)
