@@ -342,10 +342,19 @@ def test_killed_runs_resume_to_the_same_results(project, tmp_path):
     assert len(metrics[0].pop("claims")) == len(metrics[1].pop("claims"))
     for experiment, columns in metrics[1].items():
         for column, values in columns.items():
-            for key, value in values.items():
-                other_value = metrics[0][experiment][column][key]
-                assert other_value == (value if value is None else pytest.approx(value, rel=1e-2, abs=1e-4)), \
+            others = dict(leaves(metrics[0][experiment][column]))
+            for key, value in leaves(values):  # t, r, segments, yaw.slope, ...
+                assert others[key] == (value if value is None else pytest.approx(value, rel=1e-2, abs=1e-4)), \
                     (experiment, column, key)
+
+
+def leaves(entry: dict, prefix: str = ""):
+    """(dotted key, value) of a metrics.json entry's numbers: {"yaw": {"slope": 1.0}} -> ("yaw.slope", 1.0)."""
+    for key, value in entry.items():
+        if isinstance(value, dict):
+            yield from leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
 
 
 THROWAWAY = '''"""A flow method added for tests/test_pipeline.py: DIS at OpenCV's ultrafast preset."""
