@@ -64,14 +64,14 @@ study: install
 
 # pytest with $(1) and the 25 slowest durations; its exit code 5 (nothing collected) is a failure here, loudly.
 PYTEST = $(PY) -m pytest -q --durations=25 $(1); rc=$$?; \
-  if [ $$rc -eq 5 ]; then echo "error: no tests collected (pytest $(1))" >&2; exit 1; fi; exit $$rc
+  if [ $$rc -eq 5 ]; then echo 'error: no tests collected (pytest $(1))' >&2; exit 1; fi; exit $$rc
 # The unit tier: everything but the tests marked slow (the end-to-end pipeline runs, the public FlowNet
 # files, the Dask process cluster), one pytest-xdist worker per CPU, each test file on one worker (its
 # module fixtures computed once); under 3 minutes on 2 cores. The slow tier runs one test at a time: each
 # is a pipeline that uses every core, and some hold wall-clock bounds.
 UNIT_TIER := -m "not slow" -n auto --dist loadfile
 
-# ruff (pyproject.toml's rules) first, then the unit tier, then the slow tier.
+# ruff (pyproject.toml's rules) first, then the unit tier, then the slow tier (not run when the unit tier fails).
 test: install
 	$(PY) -m ruff check .
 	$(call PYTEST,$(UNIT_TIER))

@@ -22,6 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "world_motion.json"
 KITTI = ROOT.parent / "shared" / "reference" / "kitti_trajectories"
 KITTI_SEQUENCES = ("00", "09", "10")
+
+
 def world_columns(params_path: Path, profile: str | None) -> dict[str, dict[str, float]]:
     """{'synthetic train 00-06': figures, ...} of the profile's synthetic world."""
     import yaml

@@ -26,16 +26,6 @@ def open_sequences(spec: Dataset) -> list:
                               dataset=spec.name) for name in spec.sequences]
 
 
-def recording_fps(spec: Dataset) -> float:
-    """The frame rate of dataset `spec`'s recording, from its first test sequence's frame store (10 without one)."""
-    from pipeline.frames import FrameStore
-
-    if not spec.test:
-        return 10.0
-    with FrameStore(experiments.frame_store(spec.name, spec.test[0])) as store:
-        return float(store.attrs["fps"])
-
-
 def quiet() -> bool:
     """No progress bars under CI or without a terminal."""
     return not interactive()

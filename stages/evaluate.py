@@ -16,17 +16,18 @@ from pipeline.evaluation.ground_truth import read_trajectories, variant_ground_t
 from pipeline.evaluation.kitti_metric import evaluate_sequences
 from pipeline.evaluation.odometry_io import write_evaluation, write_failure
 from pipeline.evaluation.results import EvaluationFailure
+from pipeline.frames import FrameStore
 from pipeline.io import atomic_path, map_per_process
 from pipeline.references.status import STATUS_NAME, failed_runs, read_status
 from pipeline.variants import step_of
-from stages.common import log, recording_fps
+from stages.common import log
 
 
 def run(params: Params) -> None:
     spec, train = params.test_data, params.train
     status = read_status(experiments.references_dir(spec.name) / STATUS_NAME)
     gt = variant_ground_truth(experiments.variant_index(spec.name), spec.test, experiments.TEST_VARIANTS)
-    fps = recording_fps(spec)
+    fps = float(FrameStore(experiments.frame_store(spec.name, spec.test[0])).attrs["fps"]) if spec.test else 10.0
     root = experiments.evaluation_dir(spec.name)
     with atomic_path(root) as out:
         jobs = []

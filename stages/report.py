@@ -17,7 +17,7 @@ from pipeline.io import sha256_file
 from pipeline.references.status import STATUS_NAME, read_status
 from pipeline.variants import EVERY_FRAME
 from pipeline.versions import library_versions
-from stages.common import log, recording_fps
+from stages.common import log
 
 
 def configuration(params: Params, facts: dict[str, dict]) -> dict:
@@ -93,5 +93,5 @@ def run(params: Params) -> None:
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
                          f"LS-VO reproduction on {spec.name} ({params.profile} profile)",
                          configuration(params, facts), histories(runs, facts), trained=runs, colours=colours,
-                         drives=gt.get(EVERY_FRAME, {}), fps=recording_fps(spec))
+                         drives=gt.get(EVERY_FRAME, {}))
     log.info("report: %s", ", ".join(str(p) for p in paths.values()))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import csv
 import json
+import math
 import re
 import shutil
 import subprocess
@@ -116,8 +117,8 @@ def test_metrics_json_equals_inputs(report):
     for method, evaluation in report["evaluations"].items():
         entry = metrics["d1"][method]
         yaw = yaw_response(list(trajectories[method].values()))
-        assert entry.pop("yaw") == {"turning": yaw.turning, "slope": yaw.slope, "bias_deg": yaw.bias_deg,
-                                    "straight_yaw_deg": yaw.straight_yaw_deg}
+        assert entry.pop("yaw") == {"turning": yaw.turning, "straight": yaw.straight, "slope": yaw.slope,
+                                    "bias_deg": yaw.bias_deg, "straight_yaw_deg": yaw.straight_yaw_deg}
         assert entry == {"t_err_pct": evaluation.t_err_pct, "r_err_deg_per_m": evaluation.r_err_deg_per_m,
                          "segments": evaluation.segments}
     assert "yaw" not in metrics["d2 + blur"]["LS-VO (BF)"]  # a run without trajectories
@@ -148,8 +149,16 @@ def test_yaw_tables(report, tmp_path):
                      f"{0.5 * on_straights + 0.3:.3f} ± 0.141"],
                     ["constant velocity", str(turns), "1.000", "0.000", str(straight.sum()), f"{on_straights:.3f}"]]
     metrics = json.loads((tmp_path / "metrics.json").read_text())["d1"]
-    assert metrics["LS-VO (BF)"]["yaw"] == pytest.approx({"turning": turns, "slope": 0.5, "bias_deg": 0.3,
-                                                          "straight_yaw_deg": 0.5 * on_straights + 0.3}, abs=1e-9)
+    std = math.sqrt(2 * 0.1**2)  # of 0.2 and 0.4, ddof 1
+    assert metrics["LS-VO (BF)"]["yaw"] == pytest.approx({
+        "turning": turns, "straight": int(straight.sum()), "slope": 0.5, "slope_std": 0.0, "bias_deg": 0.3,
+        "bias_deg_std": std, "straight_yaw_deg": 0.5 * on_straights + 0.3, "straight_yaw_deg_std": std}, abs=1e-9)
+    # d2: a kept pair spans 2 recording frames; yaws are per recording frame, so the fit is d1's
+    gt2, est2 = gt[::2], turning(answers[("LS-VO (BF)", 0)])[::2]
+    d2 = RunResult("LS-VO (BF)", "d2", km.evaluate_sequences({"09": (gt2, est2)}, step=2), {"09": (gt2, est2)}, seed=0)
+    markdown = build_report([d2], tmp_path, dataset="kitti", title="t", trained=TRAINED)["report.md"].read_text()
+    yaw = json.loads((tmp_path / "metrics.json").read_text())["d2"]["LS-VO (BF)"]["yaw"]
+    assert yaw["slope"] == pytest.approx(0.5, abs=0.01) and yaw["bias_deg"] == pytest.approx(0.2, abs=0.01)
 
 
 def test_drive_table_marks_the_figures_outside_kittis_range(tmp_path):
@@ -158,7 +167,7 @@ def test_drive_table_marks_the_figures_outside_kittis_range(tmp_path):
     drives = {"10": turning(3.0 * np.sin(np.arange(300) / 15.0)), "08": straight(101)}
     gt = drives["08"]
     results = [RunResult("zero motion", "d1", km.evaluate_sequences({"08": (gt, gt)}), {"08": (gt, gt)})]
-    markdown = build_report(results, tmp_path, "kitti", "t", drives=drives, fps=10.0)["report.md"].read_text()
+    markdown = build_report(results, tmp_path, "kitti", "t", drives=drives)["report.md"].read_text()
     block = markdown.split("## The test drives against KITTI's range")[1].split("## ")[0]
     rows = [[c.strip() for c in line.strip("|").split("|")] for line in block.splitlines() if line.startswith("| ")]
     assert rows[0] == ["drive", "km", *(f"{f} ({rng})" for f, rng in zip(TARGETS, [
@@ -170,6 +179,8 @@ def test_drive_table_marks_the_figures_outside_kittis_range(tmp_path):
                                                     "0.000 *", "nan *", "0.000 *", "0.000 *", "1 of 9"]
     turns = driving_figures([drives["10"]])
     assert rows[2][2] == f"{turns['yaw_p95_deg']:.3f}" and turns["yaw_p95_deg"] > 2.2  # in range: no mark
+    pooled = driving_figures([drives["08"], drives["10"]])
+    assert rows[3][1] == f"{pooled['distance_km']:.2f}" == "0.40" and rows[3][6] == f"{pooled['stopped_pct']:.3f}"
 
 
 def test_csv_rows(report):

@@ -231,8 +231,9 @@ def test_report_leads_with_the_evaluations(evaluated):
     text = (folder / "report.md").read_text()
     assert text.index("KITTI error, pooled") < text.index("per sequence") and "ST-VO (DIS)" in text
     # the zero-motion reference never turns: no yaw on the straights (the tiny drives have no turning frame)
-    assert metrics["d1"]["zero motion"]["yaw"] == {"turning": 0, "slope": None, "bias_deg": None,
-                                                   "straight_yaw_deg": 0.0}
+    yaw = metrics["d1"]["zero motion"]["yaw"]
+    assert 0 < yaw["straight"] < 150 and yaw == {"turning": 0, "straight": yaw["straight"], "slope": None,
+                                              "bias_deg": None, "straight_yaw_deg": 0.0}
     # the test drives at every frame against KITTI's range
     drives = text.split("## The test drives against KITTI's range")[1].split("## ")[0]
     rows = [line.split("|")[1].strip() for line in drives.splitlines() if line.startswith("| ")]

@@ -125,7 +125,7 @@ def driving_figures(drives: Sequence[np.ndarray], fps: float = 10.0) -> dict[str
 @dataclass(frozen=True)
 class YawResponse:
     """How an estimate's per-frame yaw follows the truth's (module docstring): the fit over `turning`
-    frames (None with fewer than 2 distinct true yaws), the mean over `straight` frames (None without any)."""
+    frames (None unless their true yaws differ), the mean over `straight` frames (None without any)."""
 
     turning: int
     slope: float | None
@@ -134,18 +134,20 @@ class YawResponse:
     straight_yaw_deg: float | None
 
 
-def yaw_response(pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> YawResponse:
-    """The YawResponse of (ground truth (N, 4, 4), estimate (N, 4, 4)) pairs, frames pooled."""
+def yaw_response(pairs: Sequence[tuple[np.ndarray, np.ndarray]], step: int = 1) -> YawResponse:
+    """The YawResponse of (ground truth (N, 4, 4), estimate (N, 4, 4)) pairs, frames pooled; poses `step`
+    recording frames apart (a d2 variant: 2) give yaws per recording frame (each pair's divided by `step`),
+    so the thresholds and the numbers mean the same on every variant."""
     true, estimated = [], []
     for gt, est in pairs:
         if np.shape(gt) != np.shape(est):
             raise InputError(f"ground truth of shape {np.shape(gt)} and estimate of shape {np.shape(est)} differ")
-        true.append(yaw_deg(frame_motions(gt)))
-        estimated.append(yaw_deg(frame_motions(est)))
+        true.append(yaw_deg(frame_motions(gt)) / step)
+        estimated.append(yaw_deg(frame_motions(est)) / step)
     g, e = np.concatenate(true), np.concatenate(estimated)
     turning, straight = np.abs(g) > TURNING_DEG, np.abs(g) < STRAIGHT_DEG
     slope = bias = None
-    if len(np.unique(g[turning])) >= 2:
+    if turning.sum() >= 2 and np.ptp(g[turning]) > 1e-6:  # a line needs true yaws that differ
         slope, bias = (float(v) for v in np.polyfit(g[turning], e[turning], 1))
     return YawResponse(int(turning.sum()), slope, bias, int(straight.sum()),
                        float(np.mean(e[straight])) if straight.any() else None)

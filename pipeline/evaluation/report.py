@@ -7,7 +7,8 @@ table's runs behind the learned columns. Output in ``out_dir``:
   results, the yaw responses, the test drives against KITTI's range) and the claims (``claims``);
 * ``metrics.json``: ``{"configuration": ..., variant: {method: {"t_err_pct", "r_err_deg_per_m",
   "segments"[, "seeds", "t_err_pct_std", "r_err_deg_per_m_std", "t_err_pct_per_seed",
-  "r_err_deg_per_m_per_seed"], "yaw": {"turning", "slope", "bias_deg", "straight_yaw_deg"}}}, "claims":
+  "r_err_deg_per_m_per_seed"], "yaw": {"turning", "straight", "slope", "bias_deg", "straight_yaw_deg"[, their
+  "_std"]}}}, "claims":
   [...]}`` for ``dvc metrics show`` (failed and missing runs are absent; the seed fields with several
   seeds; yaw: ``driving.yaw_response``, its means over seeds, where the runs have trajectories);
 * ``errors_by_length.csv``, ``errors_by_speed.csv``: long format for ``dvc plots`` (one row per
@@ -23,11 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.evaluation.aggregate import spread
 from pipeline.evaluation.claims import claims, verdicts
 from pipeline.evaluation.driving import YawResponse
 from pipeline.evaluation.report_pages import figures, html_page, loss_figures, markdown
-from pipeline.evaluation.report_table import Cell, Grid, RunResult, drive_table, grid, tables
+from pipeline.evaluation.report_table import Cell, Grid, RunResult, drive_table, grid, seeds_spread, tables
 from pipeline.evaluation.results import CENTRES, Axis
 from pipeline.experiments import Run
 from pipeline.io import atomic_path
@@ -45,13 +45,15 @@ def _metrics_entry(cell: Cell) -> dict:
 
 
 def _yaw_entry(responses: Sequence[YawResponse]) -> dict:
-    """A method's yaw response in metrics.json: the truth's turning frames and the seeds' mean of each number."""
-    def mean(values: list[float | None]) -> float | None:
-        return None if any(v is None for v in values) else spread(values).mean
-
-    return {"turning": responses[0].turning, "slope": mean([r.slope for r in responses]),
-            "bias_deg": mean([r.bias_deg for r in responses]),
-            "straight_yaw_deg": mean([r.straight_yaw_deg for r in responses])}
+    """A method's yaw response in metrics.json: the truth's turning and straight frames, the seeds' mean of each
+    number (and with several seeds its std)."""
+    entry: dict = {"turning": responses[0].turning, "straight": responses[0].straight}
+    for key in ("slope", "bias_deg", "straight_yaw_deg"):
+        s = seeds_spread([getattr(r, key) for r in responses])
+        entry[key] = None if s is None else s.mean
+        if len(responses) > 1:
+            entry[f"{key}_std"] = None if s is None else s.std
+    return entry
 
 
 def _metrics(grid: Grid) -> dict:
@@ -86,7 +88,7 @@ def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, titl
                  configuration: Mapping | None = None,
                  histories: Mapping[str, Mapping[str, Sequence[Mapping]]] | None = None,
                  trained: Sequence[Run] = (), colours: Mapping[str, str] | None = None,
-                 drives: Mapping[str, np.ndarray] | None = None, fps: float = 10.0) -> dict[str, Path]:
+                 drives: Mapping[str, np.ndarray] | None = None) -> dict[str, Path]:
     """Write report.html, report.md, metrics.json and the two CSVs into out_dir; return their paths.
 
     configuration: what produced the results (profile, seeds, epochs, versions, ...), shown last in
@@ -96,10 +98,11 @@ def build_report(results: Sequence[RunResult], out_dir: Path, dataset: str, titl
     trained: the runs (`experiments.runs`) of the learned columns: which columns are learned and which
     LS-VO column pairs with which ST-VO column in the claims. colours: {column or history key: colour} of
     the figures (`experiments.colours`; others from a fallback cycle). drives: {sequence: (N, 4, 4) ground
-    truth at every frame, `fps` frames a second} of the test drives, tabled against KITTI's range.
+    truth at every frame} of the test drives, tabled against KITTI's range at the evaluations' frame rate.
     """
     table = grid(results)
-    pages = tables(table) + ([drive_table(drives, fps)] if drives else [])
+    scored = [run.evaluation for run in results if not run.failed]
+    pages = tables(table) + ([drive_table(drives, scored[0].settings.fps)] if drives and scored else [])
     configuration = dict(configuration or {})
     found = claims(table, trained)
     said = verdicts(found)

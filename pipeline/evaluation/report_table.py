@@ -37,6 +37,7 @@ from pipeline.evaluation.driving import (
 )
 from pipeline.evaluation.results import Errors, Evaluation, EvaluationFailure, Spread
 from pipeline.experiments import TEST_VARIANTS, variant_label
+from pipeline.variants import VARIANTS as VARIANTS_BY_NAME
 
 METHODS: tuple[str, ...] = (
     "geometric", "ST-VO (Flow)", "ST-VO (BF)", "LS-VO (Flow)", "LS-VO (BF)", "zero motion", "constant velocity",
@@ -92,6 +93,11 @@ class Cell:
     r_seeds: Spread | None = None
 
 
+def seeds_spread(values: Sequence[float | None]) -> Spread | None:
+    """The spread of one number over a cell's seeds, None where any seed has none."""
+    return None if any(v is None for v in values) else spread(values)
+
+
 def over_seeds(entries: Sequence[Errors]) -> Cell:
     """One or several seeds' errors of a cell -> its Cell; segments are the ground truth's, the same
     for every seed."""
@@ -100,8 +106,7 @@ def over_seeds(entries: Sequence[Errors]) -> Cell:
         return Cell(e.segments, e.t_err_pct, e.r_err_deg_per_m, tuple(number(e) for _, _, number in SECONDARY))
 
     def spread_of(number: Callable[[Errors], float | None]) -> Spread | None:
-        values = [number(entry) for entry in entries]
-        return None if any(v is None for v in values) else spread(values)
+        return seeds_spread([number(entry) for entry in entries])
 
     t, r = spread_of(lambda e: e.t_err_pct), spread_of(lambda e: e.r_err_deg_per_m)
     secondary = tuple(None if (s := spread_of(number)) is None else s.mean for _, _, number in SECONDARY)
@@ -136,15 +141,21 @@ class Grid:
         return over_seeds(entries) if entries and all(entry is not None for entry in entries) else None
 
     def yaw(self, variant: str, method: str) -> list[YawResponse]:
-        """The yaw response of each seed's run with trajectories (none for a failure or a missing run)."""
+        """The yaw response of each seed's run with trajectories (none for a failure or a missing run), per
+        frame of the recording (a d2 pair's yaw halved)."""
         runs = self.runs.get((variant, method), [])
         if not runs or any(run.failed or not run.trajectories for run in runs):
             return []
-        return [yaw_response(list(run.trajectories.values())) for run in runs]
+        return [yaw_response(list(run.trajectories.values()), _step(run.variant)) for run in runs]
 
     def sequences(self, variant: str) -> list[str]:
         runs = [run for (v, _), group in self.runs.items() if v == variant for run in group if not run.failed]
         return sorted({name for run in runs for name in run.evaluation.sequences})
+
+
+def _step(variant: str) -> int:
+    """The frame step of a row's variant, by data name or label; 1 for a row no variant record names."""
+    return next((v.step for v in VARIANTS_BY_NAME.values() if variant in (v.name, v.label)), 1)
 
 
 def _ordered(preferred: Sequence[str], seen: Sequence[str]) -> tuple[str, ...]:
@@ -225,21 +236,19 @@ YAW_HEADER = ["method", f"turning frames (true yaw over {TURNING_DEG:g} deg eith
               f"straight frames (true yaw under {STRAIGHT_DEG:g} deg)", "mean yaw there [deg/frame]"]
 
 
-def _over_seeds(values: Sequence[float | None]) -> str:
+def _seed_text(values: Sequence[float | None]) -> str:
     """One seed's value, or mean ± std of several; "–" where a seed has none."""
-    if any(v is None for v in values):
+    s = seeds_spread(values)
+    if s is None:
         return MISSING
-    if len(values) == 1:
-        return number(values[0], YAW_DIGITS)
-    s = spread(list(values))
-    return f"{number(s.mean, YAW_DIGITS)} ± {number(s.std, YAW_DIGITS)}"
+    return number(s.mean, YAW_DIGITS) if len(values) == 1 else f"{number(s.mean, YAW_DIGITS)} ± {number(s.std, YAW_DIGITS)}"
 
 
 def yaw_rows(responses: Sequence[YawResponse]) -> list[str]:
     """A yaw table's cells (after the method) of one method's seeds; frame counts are the truth's, one per row."""
-    return [str(responses[0].turning), _over_seeds([r.slope for r in responses]),
-            _over_seeds([r.bias_deg for r in responses]), str(responses[0].straight),
-            _over_seeds([r.straight_yaw_deg for r in responses])]
+    return [str(responses[0].turning), _seed_text([r.slope for r in responses]),
+            _seed_text([r.bias_deg for r in responses]), str(responses[0].straight),
+            _seed_text([r.straight_yaw_deg for r in responses])]
 
 
 def tables(grid: Grid) -> list[Table]:
