@@ -14,7 +14,7 @@ from pipeline.errors import InputError
 from pipeline.evaluation import kitti_metric as km
 from pipeline.evaluation.odometry_io import load_pairs
 from pipeline.evaluation.results import Alignment
-from pipeline.evaluation.trajectory import ALIGNMENTS, align_trajectory
+from pipeline.evaluation.trajectory import ALIGNMENTS, align_trajectory, rpe_errors
 
 EVO_STATISTICS = ("rmse", "mean", "median", "std", "min", "max")
 
@@ -163,3 +163,18 @@ def test_tum_files_read_by_evo(files, pairs, tmp_path, reference):
     with pytest.raises(InputError, match=rf"^{tum['est']}: pose 3 has timestamp .* s, but {tum['gt']} has .* s "
                                          r"\(poses are matched by index\)$"):
         load_pairs(tum["gt"], tum["est"])
+
+
+def test_rpe_rotation_angles_equal_evos_per_matrix_loop(pairs):
+    """The RPE's rotation angles, taken for all pairs at once, are evo's own so3_log_angle of each pair."""
+    from evo.core import lie_algebra
+
+    from pipeline.evaluation.trajectory import _path
+
+    gt, est = pairs["00_gt"]
+    _, ours = rpe_errors(gt[:300], est[:300], 1, "frames")
+    rpe = metrics.RPE(PoseRelation.translation_part, 1, Unit.frames, pairs_from_reference=True)
+    rpe.process_data((_path(gt[:300]), _path(est[:300])))
+    theirs = [abs(lie_algebra.so3_log_angle(e[:3, :3], degrees=True)) for e in rpe.E]
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12)
+    assert len(ours) == 299 and ours.max() > 0.01

@@ -183,25 +183,34 @@ def rpe_errors(gt: np.ndarray, est: np.ndarray, delta: float, unit: DeltaUnit) -
     """RPE of est against gt by evo: ((K,) translation errors (m), (K,) rotation errors (deg)).
 
     delta in frames (an integer >= 1) or metres of ground-truth path (unit "m"); pairs as in the
-    module docstring; K = 0 (two empty arrays) when the trajectory is too short for one pair.
+    module docstring; K = 0 (two empty arrays) when the trajectory is too short for one pair. evo's RPE
+    gives the relative pose errors E_k and their translation norms; their rotation angles are evo's
+    ``so3_log_angle`` of each, taken over all K at once (evo's per-matrix loop is most of its run time).
     """
     from evo.core import filters, metrics
-    from evo.core.lie_algebra import LieAlgebraException
 
     evo_unit = {"frames": metrics.Unit.frames, "m": metrics.Unit.meters}[unit]
-    data = (_path(gt), _path(est))
-    errors = []
-    for relation in (metrics.PoseRelation.translation_part, metrics.PoseRelation.rotation_angle_deg):
-        rpe = metrics.RPE(relation, delta, evo_unit, all_pairs=False, pairs_from_reference=True)
-        try:
-            rpe.process_data(data)
-        except filters.FilterException:
-            return np.zeros(0), np.zeros(0)
-        except LieAlgebraException:
-            raise InputError(f"a relative rotation at delta {delta} {unit} is not a rotation to evo's tolerance "
-                             "(re-orthonormalise the rotations)") from None
-        errors.append(np.asarray(rpe.error, dtype=np.float64))
-    return errors[0], errors[1]
+    rpe = metrics.RPE(metrics.PoseRelation.translation_part, delta, evo_unit, all_pairs=False,
+                      pairs_from_reference=True)
+    try:
+        rpe.process_data((_path(gt), _path(est)))
+    except filters.FilterException:
+        return np.zeros(0), np.zeros(0)
+    return np.asarray(rpe.error, dtype=np.float64), _rotation_angles_deg(np.asarray(rpe.E)[:, :3, :3], delta, unit)
+
+
+def _rotation_angles_deg(rotations: np.ndarray, delta: float, unit: DeltaUnit) -> np.ndarray:
+    """(K, 3, 3) rotations -> (K,) their angles |log R| (deg), as evo's ``so3_log_angle`` gives them (its
+    SO(3) check, then scipy's rotation vector), for all K at once; InputError (naming the RPE delta) where
+    a matrix fails evo's check."""
+    from evo.core.lie_algebra import sst_rotation_from_matrix
+
+    if not len(rotations):
+        return np.zeros(0)
+    if not _evo_so3(rotations).all():
+        raise InputError(f"a relative rotation at delta {delta} {unit} is not a rotation to evo's tolerance "
+                         "(re-orthonormalise the rotations)")
+    return np.abs(np.degrees(np.linalg.norm(sst_rotation_from_matrix(rotations).as_rotvec(), axis=1)))
 
 
 def error_statistics(errors: np.ndarray) -> Statistics:
