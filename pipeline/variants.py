@@ -44,7 +44,6 @@ VARIANTS: dict[str, Variant] = {v.name: v for v in (
     Variant("d2blur", 2, blurred=True, label="d2 + blur"),
 )}
 BLURRED = tuple(name for name, variant in VARIANTS.items() if variant.blurred)
-EVERY_FRAME = next(name for name, variant in VARIANTS.items() if variant.step == 1 and not variant.blurred)
 
 
 def variant_record(name: str) -> Variant:

@@ -15,7 +15,7 @@ from pipeline.evaluation.report_table import RunResult
 from pipeline.evaluation.results import EvaluationFailure
 from pipeline.io import sha256_file
 from pipeline.references.status import STATUS_NAME, read_status
-from pipeline.variants import EVERY_FRAME
+from pipeline.variants import VARIANTS
 from pipeline.versions import library_versions
 from stages.common import log
 
@@ -93,5 +93,5 @@ def run(params: Params) -> None:
     paths = build_report(results, experiments.report_dir(spec.name), spec.name,
                          f"LS-VO reproduction on {spec.name} ({params.profile} profile)",
                          configuration(params, facts), histories(runs, facts), trained=runs, colours=colours,
-                         drives=gt.get(EVERY_FRAME, {}))
+                         drives=next((gt[v] for v in gt if VARIANTS[v].step == 1 and not VARIANTS[v].blurred), {}))
     log.info("report: %s", ", ".join(str(p) for p in paths.values()))
