@@ -3,9 +3,9 @@
 # holds for all profiles.
 #   quick  (default): the whole paper on the built-in synthetic world, one seed, on a 2-core CPU in
 #                     about 20 minutes: it cannot rank methods (one seed has no spread).
-#   study           : quick's settings, 3 seeds, longer training drives (4 km) and trainings (6 epochs),
-#                     chosen on validation 07's learning curves, within 120 minutes on 2 cores from a
-#                     `make run` workspace (`make study`: it sets train.seeds too).
+#   study           : quick's world and settings, 3 seeds, 6 epochs, within the 120 minutes on 2 cores from a
+#                     `make run` workspace (`make study`: it sets train.seeds too); the learning curves'
+#                     4 km training drives do not fit them (README: Learning curves).
 #   paper           : the paper's settings (full sequences, full epochs) for a GPU machine.
 # No key is named `size` or `nfiles`: DVC 3's run cache leaves keys of those names out of its key
 # (dvc/stage/cache.py hashes stages without them), so a change of such a param would restore another
@@ -67,8 +67,7 @@ datasets:
     layout: malaga
 
 synth:
-  frames: {quick: 200, study: 640, paper: 400}   # per sequence, unless sequence_frames names it; study: training
-                          # drives of 4 km (README: Learning curves, chosen on validation 07)
+  frames: {quick: 200, paper: 400}        # per sequence, unless sequence_frames names it
   sequence_frames:        # validation 07 745 m (249 segments); test 08 / 09 / 10: quick 250 / 1086 / 469 m (706 segments,
     "07": 800             # every length 100..800 m; 2,100 frames: the 20-minute budget), study 443 / 1146 / 782 m (1,064)
     "08": {quick: 400, study: 800, paper: 1600}

@@ -22,7 +22,7 @@ def test_resolve_profile_values():
     assert resolve(value, "study") == {"epochs": 8, "lr": 0.001, "sizes": [1]}  # quick's where study has none
 
 
-def test_study_profile_is_quick_with_longer_training_drives_and_trainings_and_three_seeds(tmp_path):
+def test_study_profile_is_quick_with_longer_trainings_and_three_seeds(tmp_path):
     text = (ROOT / "params.yaml").read_text().replace("profile: quick ", "profile: study ")
     (tmp_path / "one-seed.yaml").write_text(text)
     with pytest.raises(InputError, match=r"one-seed.yaml: train.seeds: the study profile needs at least 3 seeds"):
@@ -33,14 +33,11 @@ def test_study_profile_is_quick_with_longer_training_drives_and_trainings_and_th
     assert study.network("stvo").epochs == study.network("lsvo").epochs
     for section in ("flow", "baseline", "blur"):  # the same BF stores and baseline
         assert getattr(study, section) == getattr(quick, section), section
-    # the same world and validation drive; the training drives are 4 km (the learning curves' choice) and the
-    # test drives longer (quick's are cut to the 20-minute budget)
+    # the same world; only the test sequences are longer (quick's are cut to the 20-minute budget)
     spec = quick.spec("synthetic")
     assert study.spec("synthetic") == spec
-    assert replace(study.synth, sequence_frames={}, frames=0) == replace(quick.synth, sequence_frames={}, frames=0)
-    assert [study.synth.frames_of(name) for name in spec.train] == [640] * len(spec.train)
-    assert [quick.synth.frames_of(name) for name in spec.train] == [200] * len(spec.train)
-    for name in spec.validation:
+    assert replace(study.synth, sequence_frames={}) == replace(quick.synth, sequence_frames={})
+    for name in spec.train + spec.validation:
         assert study.synth.frames_of(name) == quick.synth.frames_of(name), name
     assert all(study.synth.frames_of(name) > quick.synth.frames_of(name) for name in spec.test)
     assert (study.flownet.steps, quick.flownet.steps) == (1200, 600)  # quick: the 20-minute budget
