@@ -56,7 +56,8 @@ run: install
 	PATH="$(abspath $(VENV))/bin:$$PATH" LSVO_STAGE_LOG="$(abspath benchmarks/results/pipeline_stages.jsonl)" dvc repro
 
 # The study profile as a DVC experiment in this workspace: params.yaml keeps profile study and three
-# seeds afterwards (`git checkout params.yaml` returns to quick; both stay in DVC's run cache).
+# seeds afterwards (`git checkout HEAD -- params.yaml` returns to quick, also after an interrupted run, which
+# leaves params.yaml staged; both stay in DVC's run cache).
 study: install
 	mkdir -p benchmarks/results
 	PATH="$(abspath $(VENV))/bin:$$PATH" LSVO_STAGE_LOG="$(abspath benchmarks/results/pipeline_stages.jsonl)" \
@@ -67,7 +68,7 @@ PYTEST = $(PY) -m pytest -q --durations=25 $(1); rc=$$?; \
   if [ $$rc -eq 5 ]; then echo 'error: no tests collected (pytest $(1))' >&2; exit 1; fi; exit $$rc
 # The unit tier: everything but the tests marked slow (the end-to-end pipeline runs, the public FlowNet
 # files, the Dask process cluster), one pytest-xdist worker per CPU, each test file on one worker (its
-# module fixtures computed once); under 3 minutes on 2 cores. The slow tier runs one test at a time: each
+# module fixtures computed once); the aim is 3 minutes on 2 cores. The slow tier runs one test at a time: each
 # is a pipeline that uses every core, and some hold wall-clock bounds.
 UNIT_TIER := -m "not slow" -n auto --dist loadfile
 
