@@ -196,7 +196,8 @@ def rpe_errors(gt: np.ndarray, est: np.ndarray, delta: float, unit: DeltaUnit) -
         rpe.process_data((_path(gt), _path(est)))
     except filters.FilterException:
         return np.zeros(0), np.zeros(0)
-    return np.asarray(rpe.error, dtype=np.float64), _rotation_angles_deg(np.asarray(rpe.E)[:, :3, :3], delta, unit)
+    return np.asarray(rpe.error, dtype=np.float64), _rotation_angles_deg(
+        np.asarray(rpe.E, dtype=np.float64).reshape(-1, 4, 4)[:, :3, :3], delta, unit)
 
 
 def _rotation_angles_deg(rotations: np.ndarray, delta: float, unit: DeltaUnit) -> np.ndarray:
