@@ -138,6 +138,10 @@ def test_yaw_tables(report, tmp_path):
                ("constant velocity", None): true}
     results = [RunResult(method, "d1", km.evaluate_sequences({"09": (gt, est := turning(yaws))}), {"09": (gt, est)},
                          seed=seed) for (method, seed), yaws in answers.items()]
+    # d2: a kept pair spans 2 recording frames; yaws are per recording frame, so the fit is d1's
+    gt2, est2 = gt[::2], turning(answers[("LS-VO (BF)", 0)])[::2]
+    results.append(RunResult("LS-VO (BF)", "d2", km.evaluate_sequences({"09": (gt2, est2)}, step=2), {"09": (gt2, est2)},
+                             seed=0))
     markdown = build_report(results, tmp_path, dataset="kitti", title="t", trained=TRAINED)["report.md"].read_text()
     caption = next(line for line in markdown.splitlines() if "yaw response" in line)
     block = markdown.split(caption)[1].split("## ")[0]
@@ -148,16 +152,12 @@ def test_yaw_tables(report, tmp_path):
                     ["LS-VO (BF)", str(turns), "0.500 ± 0.000", "0.300 ± 0.141", str(straight.sum()),
                      f"{0.5 * on_straights + 0.3:.3f} ± 0.141"],
                     ["constant velocity", str(turns), "1.000", "0.000", str(straight.sum()), f"{on_straights:.3f}"]]
-    metrics = json.loads((tmp_path / "metrics.json").read_text())["d1"]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
     std = math.sqrt(2 * 0.1**2)  # of 0.2 and 0.4, ddof 1
-    assert metrics["LS-VO (BF)"]["yaw"] == pytest.approx({
+    assert metrics["d1"]["LS-VO (BF)"]["yaw"] == pytest.approx({
         "turning": turns, "straight": int(straight.sum()), "slope": 0.5, "slope_std": 0.0, "bias_deg": 0.3,
         "bias_deg_std": std, "straight_yaw_deg": 0.5 * on_straights + 0.3, "straight_yaw_deg_std": std}, abs=1e-9)
-    # d2: a kept pair spans 2 recording frames; yaws are per recording frame, so the fit is d1's
-    gt2, est2 = gt[::2], turning(answers[("LS-VO (BF)", 0)])[::2]
-    d2 = RunResult("LS-VO (BF)", "d2", km.evaluate_sequences({"09": (gt2, est2)}, step=2), {"09": (gt2, est2)}, seed=0)
-    markdown = build_report([d2], tmp_path, dataset="kitti", title="t", trained=TRAINED)["report.md"].read_text()
-    yaw = json.loads((tmp_path / "metrics.json").read_text())["d2"]["LS-VO (BF)"]["yaw"]
+    yaw = metrics["d2"]["LS-VO (BF)"]["yaw"]
     assert yaw["slope"] == pytest.approx(0.5, abs=0.01) and yaw["bias_deg"] == pytest.approx(0.2, abs=0.01)
 
 

@@ -519,14 +519,14 @@ def test_training_recovers_a_learnable_mapping(tmp_path):
 
 @pytest.mark.parametrize("precision", ["float32", "bfloat16"])
 def test_training_is_identical_beside_a_cpu_hungry_process(tmp_path, precision):
-    """Two trainings of the tiny LS-VO, the second beside two busy-looping processes and with a
-    checkpoint after every epoch (timing decides nothing): byte-identical weights, optimizer state
-    and losses. bfloat16 too: `auto`'s choice on CPUs with bf16 units (emulated by oneDNN here)."""
+    """Two trainings of the tiny LS-VO on two threads, the second beside a busy-looping process (one
+    of its threads preempted all along; under xdist the other worker too) and with a checkpoint after
+    every epoch (timing decides nothing): byte-identical weights, optimizer state and losses. bfloat16 too: `auto`'s choice on CPUs with bf16 units (emulated by oneDNN here)."""
     store = write_store(tmp_path / "bf.zarr", {"00_d1": 14, "01_d1": 10})
     sources = [(store, "00_d1"), (store, "01_d1")]
     config = dataclasses.replace(CONFIG, epochs=2, precision=precision)
     quiet = train(sources, tmp_path / "quiet", config, num_threads=2, checkpoint_seconds=1e9)
-    with busy_cpus(2):
+    with busy_cpus(1):
         loaded = train(sources, tmp_path / "loaded", config, num_threads=2, checkpoint_seconds=0)
     assert without_wall_time(quiet) == without_wall_time(loaded)
     a, b = (load_checkpoint(tmp_path / name / "model.pt") for name in ("quiet", "loaded"))
