@@ -164,22 +164,25 @@ baseline:                 # the geometric monocular VO reference (pipeline.refer
     fb_threshold: 1.0     # forward-backward KLT check, px
     ransac_threshold: 1.0 # essential-matrix RANSAC, px
     ransac_prob: 0.999
-    min_tracks: 50
-    min_inliers: 30
+    min_tracks: 30        # 50 / 30 before: 50 failed 06 d2 of the training drives (5 of 99 pairs)
+    min_inliers: 20
     max_rotation_deg: 30.0
     static_flow_px: 0.5   # median flow below this: the camera stands still
     max_failed_run: 5     # more consecutive failed pairs: the run fails ("fail" in the tables)
     max_failed_fraction: 0.05
     scale_window: 3       # median of the last road-plane scales
     seed: 0
-    ground:
+    ground:               # the road height along the normal of the drive's camera pitch (groundplane)
       min_row: 0.15
       min_parallax_deg: 0.3
-      max_tilt_deg: 15.0
       tolerance: 0.1
-      iterations: 200
-      min_points: 15
+      min_points: 8       # 15 before: no fit at all on 02 and 03 d2 of the training drives
       min_inlier_fraction: 0.3
+      pitch_deg: 1.0      # the prior: KITTI's camera (median vertical / forward step of its ground truth -0.018)
+      pitch_warmup: 10    # 3-D plane pitches measured before their median replaces the prior
+      pitch_min_points: 25
+      max_tilt_deg: 15.0
+      iterations: 200
 
 evaluate:
   mode: float64           # float64 | devkit

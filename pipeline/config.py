@@ -177,11 +177,14 @@ class Train:
 class Ground:
     min_row: float
     min_parallax_deg: float
-    max_tilt_deg: float
     tolerance: float
-    iterations: int
     min_points: int
     min_inlier_fraction: float
+    pitch_deg: float
+    pitch_warmup: int
+    pitch_min_points: int
+    max_tilt_deg: float
+    iterations: int
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,15 @@ from pipeline.errors import InputError
 from pipeline.evaluation.kitti_metric import relative_pose_errors
 from pipeline.geometry import relative_pose
 from pipeline.references.geometric import VoOptions, iter_images, run_mono_vo, run_variant
-from pipeline.references.groundplane import GroundOptions, fit_plane, ground_scale
+from pipeline.references.groundplane import (
+    GroundOptions,
+    RoadPitch,
+    fit_plane,
+    fit_road_height,
+    ground_scale,
+    normal_pitch_deg,
+    road_normal,
+)
 
 
 @pytest.fixture(scope="module")
@@ -88,14 +96,56 @@ def test_standing_still_gives_identity_motion(kitti):
     assert np.linalg.norm(result.poses[-1, :3, 3] - result.poses[5, :3, 3]) > 3.0  # moves on afterwards
 
 
+@pytest.fixture(scope="module")
+def stop_and_creep() -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """A rendered drive at the quick world's native 372x113: cruising at 1 m a frame, braking to a stop,
+    8 frames standing, 15 creeping at 2-25 cm a frame, pulling away: (RGB frames, K, gt poses (60, 4, 4))."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from pipeline.datasets.synthetic.dataset import calibration, sequence_rng
+    from pipeline.datasets.synthetic.motion import generate_trajectory
+    from pipeline.datasets.synthetic.render import render_frame
+    from pipeline.datasets.synthetic.scene import build_scene
+    from pipeline.geometry import invert
+
+    rng = sequence_rng(0, "creep")
+    drive = generate_trajectory(300, rng, style=1)
+    scene = build_scene(drive, rng)
+    arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(drive.poses[:, :3, 3], axis=0), axis=1))]
+    moving = np.r_[True, np.diff(arc) > 1e-6]
+    arc, poses = arc[moving], drive.poses[moving]
+    steps = [1.0] * 12 + [*np.linspace(0.9, 0.1, 6)] + [0.0] * 8 + [*np.linspace(0.02, 0.25, 15)] + \
+            [*np.linspace(0.35, 1.0, 8)] + [1.0] * 10
+    at = 20.0 + np.r_[0, np.cumsum(steps)]  # metres along the drive's path
+    retimed = np.tile(np.eye(4), (len(at), 1, 1))
+    retimed[:, :3, :3] = Slerp(arc, Rotation.from_matrix(poses[:, :3, :3]))(at).as_matrix()
+    retimed[:, :3, 3] = np.stack([np.interp(at, arc, poses[:, k, 3]) for k in range(3)], axis=1)
+    K = calibration(372, 113)["P2"][:, :3]
+    return [render_frame(scene, pose, K, 372, 113)[0] for pose in retimed], K, invert(retimed[0]) @ retimed
+
+
+def test_stops_and_creeping_keep_the_metric_scale(stop_and_creep):
+    """Through a stop and a creep the road scale holds: no failure, the stop is identity motion, the path
+    within 10 % of its length and the end within 6 % (the free-plane scale of 2217643 and before held
+    0.89 m a frame through the creep: path 1.28 x, end 8.1 m off of 32.4 m)."""
+    images, K, gt = stop_and_creep
+    result = run_mono_vo(images, K, scale="ground")
+    assert not result.failed and result.stats["failed_pairs"] == 0
+    assert result.stats["static_pairs"] >= 8  # the stop, and the slowest creep (under 0.5 px of median flow)
+    for k in range(19, 26):  # frames 18..26 stand
+        np.testing.assert_array_equal(result.poses[k], result.poses[18])
+    assert path_length(result.poses) / path_length(gt) == pytest.approx(1.0, abs=0.1)
+    assert np.linalg.norm(result.poses[-1, :3, 3] - gt[-1, :3, 3]) < 0.06 * path_length(gt)
+
+
 def test_too_many_bad_frames_fail(kitti):
     real = list(iter_images(kitti.image_paths[:4]))
     black = np.zeros_like(real[0])
     run = run_mono_vo(real + [black] * 8, kitti.camera[:, :3], options=VoOptions(max_failed_run=5))
     assert run.failed and run.poses is None
-    assert run.reason == "tracking lost for more than 5 consecutive frames at frame 9: too few tracked features (0 < 50)"
+    assert run.reason == "tracking lost for more than 5 consecutive frames at frame 9: too few tracked features (0 < 30)"
     share = run_mono_vo(real[:3] + [black] + real[3:], kitti.camera[:, :3])  # 2 held pairs of 4
-    assert share.failed and share.reason == "2 of 4 frame pairs failed (> 5%): too few tracked features (0 < 50)"
+    assert share.failed and share.reason == "2 of 4 frame pairs failed (> 5%): too few tracked features (0 < 30)"
     assert share.stats["longest_failed_run"] == 2
 
 
@@ -107,7 +157,7 @@ def test_identical_and_black_frames_fail(kitti):
     assert identical.stats["static_pairs"] == 7
     black = run_mono_vo([np.zeros((120, 160), np.uint8)] * 8, np.array([[100.0, 0, 80], [0, 100, 60], [0, 0, 1]]))
     assert black.failed and black.poses is None
-    assert "too few tracked features (0 < 50)" in black.reason
+    assert "too few tracked features (0 < 30)" in black.reason
 
 
 def test_bad_arguments():
@@ -131,15 +181,41 @@ def road_scene(rng: np.random.Generator, height: float = 1.65, pitch_deg: float 
     return np.vstack([road, walls]) @ pitch.T, pitch
 
 
-def test_fit_plane_recovers_pitched_road():
+def test_road_height_recovers_a_pitched_road_among_walls():
+    rng = np.random.default_rng(3)
+    points, pitch = road_scene(rng)
+    np.testing.assert_allclose(road_normal(2.0), pitch @ [0, 1, 0], atol=1e-12)
+    points[:300] += rng.normal(0, 0.02, (300, 3))
+    dist, inliers = fit_road_height(points, 2.0, GroundOptions())
+    assert dist == pytest.approx(1.65, abs=0.01)
+    assert 280 <= inliers <= 300  # the road's 300, none of the 90 wall points
+    assert fit_road_height(points[300:], 2.0, GroundOptions()) is None  # walls alone are no road
+    assert fit_road_height(points[:7], 2.0, GroundOptions()) is None  # fewer than min_points (8)
+    # a pitch 1 deg off: along that normal the road's heights fall from 1.58 to 1.21 m over 4-25 m ahead,
+    # the fit lands among them, far from 1.65 (why the drive's pitch is measured)
+    off, _ = fit_road_height(points, 1.0, GroundOptions())
+    assert 1.21 < off < 1.58
+
+
+def test_fit_plane_measures_the_pitch():
     rng = np.random.default_rng(3)
     points, pitch = road_scene(rng)
     points[:300] += rng.normal(0, 0.02, (300, 3))
     normal, dist, inliers = fit_plane(points, GroundOptions(), rng)
     assert dist == pytest.approx(1.65, abs=0.01)
     np.testing.assert_allclose(normal, pitch @ [0, 1, 0], atol=0.01)
+    assert normal_pitch_deg(normal) == pytest.approx(2.0, abs=0.3)
     assert 280 <= inliers <= 320
     assert fit_plane(points[300:], GroundOptions(), rng) is None  # walls alone are no road
+    assert fit_plane(points[:24], GroundOptions(), rng) is None  # fewer than pitch_min_points (25)
+
+
+def test_road_pitch_is_the_prior_until_warmed_up_then_the_median():
+    pitch = RoadPitch(prior_deg=1.0, warmup=3)
+    pitch.measured += [0.2, 0.4]
+    assert pitch.deg == 1.0
+    pitch.measured.append(3.0)
+    assert pitch.deg == 0.4
 
 
 def test_ground_scale_from_projected_pixels():
@@ -154,7 +230,10 @@ def test_ground_scale_from_projected_pixels():
         return uv[:, :2] / uv[:, 2:]
     p0, p1 = project(points), project(points @ R.T + t)
     inside = (p0[:, 0] > 0) & (p0[:, 0] < 1241) & (p0[:, 1] < 376) & (p1[:, 0] > 0) & (p1[:, 0] < 1241) & (p1[:, 1] < 376)
-    scale, count = ground_scale(p0[inside], p1[inside], K, R, t / np.linalg.norm(t), 376, 1.65, GroundOptions(), rng)
+    pitch = RoadPitch(prior_deg=0.0, warmup=1)  # the scene's own plane measures its 2 deg at once
+    scale, count = ground_scale(p0[inside], p1[inside], K, R, t / np.linalg.norm(t), 376, 1.65, GroundOptions(),
+                                pitch, rng)
+    assert pitch.measured == [pytest.approx(2.0, abs=1e-6)]
     assert scale == pytest.approx(np.linalg.norm(t), rel=1e-6)
     assert count > 50
 

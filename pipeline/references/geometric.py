@@ -29,7 +29,7 @@ import numpy as np
 from pipeline.datasets.sequence import RawSequence, read_image
 from pipeline.errors import InputError
 from pipeline.geometry import chain, relative_pose, to_homogeneous
-from pipeline.references.groundplane import GroundOptions, ground_scale
+from pipeline.references.groundplane import GroundOptions, RoadPitch, ground_scale
 
 Scale = Literal["ground", "gt"]
 
@@ -52,8 +52,8 @@ class VoOptions:
     fb_threshold: float = 1.0
     ransac_threshold: float = 1.0
     ransac_prob: float = 0.999
-    min_tracks: int = 50
-    min_inliers: int = 30
+    min_tracks: int = 30
+    min_inliers: int = 20
     max_rotation_deg: float = 30.0
     static_flow_px: float = 0.5
     max_failed_run: int = 5
@@ -174,17 +174,19 @@ def _with_length(motion: np.ndarray, length: float) -> np.ndarray:
 
 
 class _RoadScale:
-    """Metric step length from road-plane fits: the median of the last `scale_window` fits; a poor
-    fit reuses the previous length (counted in `fallbacks`); None until a first fit succeeds."""
+    """Metric step length from road-height fits: the median of the last `scale_window` fits; a poor
+    fit reuses the previous length (counted in `fallbacks`); None until a first fit succeeds. It
+    keeps the drive's camera pitch (`groundplane.RoadPitch`)."""
 
     def __init__(self, K: np.ndarray, camera_height: float, options: VoOptions, rng: np.random.Generator):
         self.K, self.camera_height, self.options, self.rng = K, camera_height, options, rng
+        self.pitch = RoadPitch(options.ground.pitch_deg, options.ground.pitch_warmup)
         self.recent: deque[float] = deque(maxlen=options.scale_window)
         self.fallbacks = 0
 
     def __call__(self, pair: _Pair, image_height: int) -> float | None:
         fit = ground_scale(*pair.inliers, self.K, pair.rotation, pair.translation, image_height,
-                           self.camera_height, self.options.ground, self.rng)
+                           self.camera_height, self.options.ground, self.pitch, self.rng)
         if fit is not None:
             self.recent.append(fit[0])
         elif self.recent:

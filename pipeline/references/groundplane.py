@@ -3,13 +3,19 @@
 A monocular two-view motion is known up to scale: with the baseline set to 1 the triangulated
 road lies at some height ``d`` below the camera. The camera's true height ``h`` then gives the
 metric scale ``h / d``. Road points are the inliers that project into the lower image region
-and lie below the camera; the plane is fitted by RANSAC with its normal kept near the camera's
-down axis (y), so that kerbs, car sides and walls do not pull it over.
+and lie below the camera. Only ``d`` is fitted per frame pair, as in VISO2-M: the densest band
+of the points' heights along the road normal of the camera's pitch. The pitch is the camera's
+mount, the same all drive long, so it is measured over the drive: the median pitch of the free
+3-D planes (RANSAC over point triples, normal near the camera's y axis) of the pairs with enough
+road points, a prior until `pitch_warmup` of them are in (`RoadPitch`). Fitting the free plane's
+``d`` per pair instead (the earlier scale) was worse on the synthetic training and validation
+drives: scales a factor 3-5 off in a tenth of the pairs, point triples of 15-30 noisy road points
+tilting the plane over; its d2 runs failed where no pair had 15 road points.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -17,22 +23,53 @@ import numpy as np
 
 @dataclass(frozen=True)
 class GroundOptions:
-    """Tunables of the road-plane fit.
+    """Tunables of the road fits.
 
     min_row: road candidates project below ``cy + min_row * (H - cy)``.
     min_parallax_deg: drop points whose two viewing rays meet at a smaller angle (depth noise).
-    max_tilt_deg: plane normals further than this from the camera's y axis are not the road.
-    tolerance: inlier band around the plane, as a fraction of the candidates' median height.
-    min_points / min_inlier_fraction: below either the fit is "poor" and no scale is returned.
+    tolerance: inlier band around the road, a fraction of its height (height fit) or of the
+    candidates' median height (3-D plane).
+    min_points / min_inlier_fraction: below either the height fit is "poor" and no scale is returned.
+    pitch_deg: the prior of the camera's downward pitch to the road (KITTI's: about 1 deg, the median
+    vertical / forward step of its ground truth, -0.018), used until `pitch_warmup` pairs measured it.
+    pitch_min_points: 3-D planes with fewer inliers measure no pitch. max_tilt_deg / iterations: the
+    3-D plane's normal within this angle of the camera's y axis, RANSAC hypotheses.
     """
 
     min_row: float = 0.15
     min_parallax_deg: float = 0.3
-    max_tilt_deg: float = 15.0
     tolerance: float = 0.1
-    iterations: int = 200
-    min_points: int = 15
+    min_points: int = 8
     min_inlier_fraction: float = 0.3
+    pitch_deg: float = 1.0
+    pitch_warmup: int = 10
+    pitch_min_points: int = 25
+    max_tilt_deg: float = 15.0
+    iterations: int = 200
+
+
+def road_normal(pitch_deg: float) -> np.ndarray:
+    """The road's unit normal (3,), pointing down, in the frame of a camera pitched down by `pitch_deg`."""
+    pitch = np.radians(pitch_deg)
+    return np.array([0.0, np.cos(pitch), np.sin(pitch)])
+
+
+def normal_pitch_deg(normal: np.ndarray) -> float:
+    """The camera pitch (deg, down positive) whose `road_normal` has the y-z direction of `normal`."""
+    return float(np.degrees(np.arctan2(normal[2], normal[1])))
+
+
+@dataclass
+class RoadPitch:
+    """The camera's pitch over a drive: the prior until `warmup` pairs measured it, then their median."""
+
+    prior_deg: float
+    warmup: int
+    measured: list[float] = field(default_factory=list)
+
+    @property
+    def deg(self) -> float:
+        return float(np.median(self.measured)) if len(self.measured) >= self.warmup else self.prior_deg
 
 
 def triangulate(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -45,12 +82,12 @@ def triangulate(p0: np.ndarray, p1: np.ndarray, K: np.ndarray, R: np.ndarray, t:
 
 
 def fit_plane(points: np.ndarray, options: GroundOptions, rng: np.random.Generator) -> tuple[np.ndarray, float, int] | None:
-    """RANSAC plane ``n . X = d`` (n unit, d > 0, n near +y) through (M, 3) points.
+    """RANSAC plane ``n . X = d`` (n unit, d > 0, n within `max_tilt_deg` of +y) through (M, 3) points.
 
-    Returns (n, d, inlier count) after a least-squares refit on the inliers, or None when no
-    hypothesis has enough support.
+    Returns (n, d, inlier count) after a least-squares refit on the inliers, or None when fewer than
+    `pitch_min_points` (or `min_inlier_fraction`) support the best hypothesis.
     """
-    if len(points) < max(3, options.min_points):
+    if len(points) < max(3, options.pitch_min_points):
         return None
     triples = rng.integers(0, len(points), size=(options.iterations, 3))
     a, b, c = points[triples[:, 0]], points[triples[:, 1]], points[triples[:, 2]]
@@ -69,7 +106,7 @@ def fit_plane(points: np.ndarray, options: GroundOptions, rng: np.random.Generat
     residual = np.abs(points @ normals.T - dists)  # (M, hypotheses)
     best = int(np.argmax((residual < band).sum(axis=0)))
     inliers = residual[:, best] < band
-    if inliers.sum() < options.min_points or inliers.mean() < options.min_inlier_fraction:
+    if inliers.sum() < options.pitch_min_points or inliers.mean() < options.min_inlier_fraction:
         return None
     centre = points[inliers].mean(axis=0)
     normal = np.linalg.svd(points[inliers] - centre, full_matrices=False)[2][-1]
@@ -78,6 +115,27 @@ def fit_plane(points: np.ndarray, options: GroundOptions, rng: np.random.Generat
     if dist <= 0 or normal[1] < np.cos(np.radians(options.max_tilt_deg)):
         return None
     return normal, dist, int(inliers.sum())
+
+
+def fit_road_height(points: np.ndarray, pitch_deg: float, options: GroundOptions) -> tuple[float, int] | None:
+    """The road's distance ``d`` below the camera (n . X = d, n = `road_normal(pitch_deg)`) through (M, 3) points.
+
+    Every point's height h = n . X (those above the camera dropped); the road is the densest band [c (1 - tolerance), c (1 + tolerance)]
+    over the candidate heights c, and d the median height in it. Returns (d, inlier count), or None
+    when the band holds fewer than `min_points` points or `min_inlier_fraction` of them.
+    """
+    heights = points @ road_normal(pitch_deg)
+    heights = heights[heights > 0]  # above the camera: no road
+    if len(heights) < max(3, options.min_points):
+        return None
+    ordered = np.sort(heights)
+    counts = (np.searchsorted(ordered, ordered * (1 + options.tolerance), side="right")
+              - np.searchsorted(ordered, ordered * (1 - options.tolerance)))
+    centre = ordered[int(np.argmax(counts))]
+    inliers = np.abs(heights - centre) <= options.tolerance * centre
+    if inliers.sum() < options.min_points or inliers.mean() < options.min_inlier_fraction:
+        return None
+    return float(np.median(heights[inliers])), int(inliers.sum())
 
 
 def ground_scale(
@@ -89,11 +147,14 @@ def ground_scale(
     image_height: int,
     camera_height: float,
     options: GroundOptions,
+    pitch: RoadPitch,
     rng: np.random.Generator,
 ) -> tuple[float, int] | None:
     """Metric length of the unit translation ``t`` (x1 = R x0 + t) and the road inlier count.
 
-    p0, p1: (M, 2) essential-matrix inlier pixels of the two frames. None when the road fit is poor.
+    p0, p1: (M, 2) essential-matrix inlier pixels of the two frames. A 3-D plane through enough road
+    points adds its pitch to `pitch`; the height is fitted along the normal of its current pitch.
+    None when the height fit is poor.
     """
     t = t.reshape(3) / np.linalg.norm(t)
     cy = K[1, 2]
@@ -109,8 +170,12 @@ def ground_scale(
     depth1 = (points @ R.T + t)[:, 2]
     keep = np.isfinite(points).all(axis=1) & (points[:, 2] > 0) & (depth1 > 0) & (points[:, 1] > 0)
     keep &= parallax > options.min_parallax_deg
-    fit = fit_plane(points[keep], options, rng)
+    points = points[keep]
+    plane = fit_plane(points, options, rng)
+    if plane is not None:
+        pitch.measured.append(normal_pitch_deg(plane[0]))
+    fit = fit_road_height(points, pitch.deg, options)
     if fit is None:
         return None
-    _, dist, count = fit
+    dist, count = fit
     return camera_height / dist, count
