@@ -27,6 +27,7 @@ from pipeline.evaluation.kitti_metric import evaluate_sequences
 from pipeline.io import atomic_path, map_per_core
 from pipeline.references.geometric import VoOptions, run_variant
 from pipeline.references.groundplane import GroundOptions
+from pipeline.variants import subsample
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "geometric_scale.json"
@@ -46,12 +47,15 @@ def options(base: VoOptions, vo: dict, ground: dict) -> VoOptions:
     return dataclasses.replace(base, **vo, ground=dataclasses.replace(base.ground, **ground))
 
 
-def evaluate_setting(raw: Path, sequences: list[str], spec, settings: VoOptions, step: int) -> dict:
-    """One setting at one frame step over all `sequences`: the pooled KITTI metric and the failures."""
+def evaluate_setting(raw: Path, sequences: list[str], spec, camera_height: float, settings: VoOptions,
+                     step: int) -> dict:
+    """One setting at one frame step over all `sequences` (the frames a step-k variant keeps, as the
+    baseline stage runs them): the pooled KITTI metric and the failures."""
     def run(name: str):
         sequence = open_raw_sequence(spec.layout, raw, name, spec.camera, spec.poses, dataset=spec.name)
-        frames = list(range(0, len(sequence.image_paths), step))
-        return name, sequence.poses[frames], run_variant(sequence, frames, options=settings)
+        frames = subsample(len(sequence.image_paths), step)
+        return name, sequence.poses[frames], run_variant(sequence, frames, camera_height=camera_height,
+                                                         options=settings)
 
     runs = map_per_core(run, sequences)
     pairs = {name: (gt, result.poses) for name, gt, result in runs if not result.failed}
@@ -63,6 +67,13 @@ def evaluate_setting(raw: Path, sequences: list[str], spec, settings: VoOptions,
         "failed": {name: result.reason for name, _, result in runs if result.failed},
         "scale_fallbacks": sum(result.stats["scale_fallbacks"] for _, _, result in runs),
     }
+
+
+def cell(row: dict) -> str:
+    if row["t_err_pct"] is None:
+        return f"fail ({sorted(row['failed'])})"
+    failed = sorted(row["failed"]) or "none"
+    return f"{row['t_err_pct']:.2f} / {row['r_err_deg_per_m']:.4f} ({row['segments']}) failed {failed}"
 
 
 def main() -> None:
@@ -77,18 +88,17 @@ def main() -> None:
     vo = dataclasses.asdict(params.baseline.vo)
     base = VoOptions(**{**vo, "ground": GroundOptions(**vo["ground"])})
     sequences = [*spec.train, *spec.validation]
-    rows = {}
+    rows = json.loads(RESULTS.read_text())["settings"] if args.only and RESULTS.exists() else {}
     print(f"synthetic {', '.join(sequences)} (training + validation), t % / r deg/m, segments, failed runs")
     for name, (vo_over, ground_over) in SETTINGS.items():
         if args.only and not any(part in name for part in args.only):
             continue
-        rows[name] = {f"d{step}": evaluate_setting(args.raw, sequences, spec, options(base, vo_over, ground_over), step)
+        settings = options(base, vo_over, ground_over)
+        rows[name] = {f"d{step}": evaluate_setting(args.raw, sequences, spec, params.baseline.camera_height, settings, step)
                       for step in (1, 2)}
-        cells = [f"d{s}: {r['t_err_pct']:.2f} / {r['r_err_deg_per_m']:.4f} ({r['segments']}) failed {sorted(r['failed']) or 'none'}"
-                 for s, r in ((k[1:], v) for k, v in rows[name].items())]
-        print(f"{name:62s} " + " | ".join(cells), flush=True)
-    with atomic_path(RESULTS) as out:
-        out.write_text(json.dumps({"sequences": sequences, "raw": str(args.raw), "settings": rows}, indent=1))
+        print(f"{name:62s} " + " | ".join(f"{key}: {cell(row)}" for key, row in rows[name].items()), flush=True)
+        with atomic_path(RESULTS) as out:  # after each setting (with --only, merged into the earlier rows)
+            out.write_text(json.dumps({"sequences": sequences, "raw": str(args.raw), "settings": rows}, indent=1))
     print(f"wrote {RESULTS.relative_to(ROOT)}")
 
 

@@ -126,16 +126,16 @@ def stop_and_creep() -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
 
 def test_stops_and_creeping_keep_the_metric_scale(stop_and_creep):
     """Through a stop and a creep the road scale holds: no failure, the stop is identity motion, the path
-    within 10 % of its length and the end within 6 % (the free-plane scale of 2217643 and before held
+    within 5 % of its length and the end within 5 % (measured: 2.7 % and 4.1 %; the free-plane scale of 2217643 and before held
     0.89 m a frame through the creep: path 1.28 x, end 8.1 m off of 32.4 m)."""
     images, K, gt = stop_and_creep
     result = run_mono_vo(images, K, scale="ground")
     assert not result.failed and result.stats["failed_pairs"] == 0
     assert result.stats["static_pairs"] >= 8  # the stop, and the slowest creep (under 0.5 px of median flow)
-    for k in range(19, 26):  # frames 18..26 stand
+    for k in range(19, 27):  # frames 18..26 stand
         np.testing.assert_array_equal(result.poses[k], result.poses[18])
-    assert path_length(result.poses) / path_length(gt) == pytest.approx(1.0, abs=0.1)
-    assert np.linalg.norm(result.poses[-1, :3, 3] - gt[-1, :3, 3]) < 0.06 * path_length(gt)
+    assert path_length(result.poses) / path_length(gt) == pytest.approx(1.0, abs=0.05)
+    assert np.linalg.norm(result.poses[-1, :3, 3] - gt[-1, :3, 3]) < 0.05 * path_length(gt)
 
 
 def test_too_many_bad_frames_fail(kitti):

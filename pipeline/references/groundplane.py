@@ -7,7 +7,8 @@ and lie below the camera. Only ``d`` is fitted per frame pair, as in VISO2-M: th
 of the points' heights along the road normal of the camera's pitch. The pitch is the camera's
 mount, the same all drive long, so it is measured over the drive: the median pitch of the free
 3-D planes (RANSAC over point triples, normal near the camera's y axis) of the pairs with enough
-road points, a prior until `pitch_warmup` of them are in (`RoadPitch`). Fitting the free plane's
+road points, a prior until `pitch_warmup` of them are in (`RoadPitch`). That takes the mount as
+fixed over a drive; the pitch's shake about it (braking, the road) stays in each pair's height. Fitting the free plane's
 ``d`` per pair instead (the earlier scale) was worse on the synthetic training and validation
 drives: scales a factor 3-5 off in a tenth of the pairs, point triples of 15-30 noisy road points
 tilting the plane over; its d2 runs failed where no pair had 15 road points.
@@ -27,9 +28,10 @@ class GroundOptions:
 
     min_row: road candidates project below ``cy + min_row * (H - cy)``.
     min_parallax_deg: drop points whose two viewing rays meet at a smaller angle (depth noise).
-    tolerance: inlier band around the road, a fraction of its height (height fit) or of the
-    candidates' median height (3-D plane).
-    min_points / min_inlier_fraction: below either the height fit is "poor" and no scale is returned.
+    tolerance: inlier band around the road, a fraction of its height (height fit: relative, as a
+    triangulated height's noise grows with its distance) or of the candidates' median y (3-D plane).
+    min_points: fewer road candidates, or fewer in the height fit's band, and no scale is returned.
+    min_inlier_fraction: a smaller share of the candidates in the band (height fit, 3-D plane): no fit.
     pitch_deg: the prior of the camera's downward pitch to the road (KITTI's: about 1 deg, the median
     vertical / forward step of its ground truth, -0.018), used until `pitch_warmup` pairs measured it.
     pitch_min_points: 3-D planes with fewer inliers measure no pitch. max_tilt_deg / iterations: the
