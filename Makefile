@@ -67,9 +67,10 @@ study: install
 PYTEST = $(PY) -m pytest -q --durations=25 $(1); rc=$$?; \
   if [ $$rc -eq 5 ]; then echo 'error: no tests collected (pytest $(1))' >&2; exit 1; fi; exit $$rc
 # The unit tier: everything but the tests marked slow (the end-to-end pipeline runs, the public FlowNet
-# files, the Dask process cluster), one pytest-xdist worker per CPU, each test file on one worker (its
-# module fixtures computed once); the aim is 3 minutes on 2 cores. The slow tier runs one test at a time: each
-# is a pipeline that uses every core, and some hold wall-clock bounds.
+# files, the Dask process cluster, the training beside a busy process), one pytest-xdist worker per CPU,
+# each test file on one worker (its module fixtures computed once); the aim is 3 minutes on 2 cores. The
+# slow tier runs one test at a time: each uses every core (a pipeline, or a load on purpose), and some
+# hold wall-clock bounds.
 UNIT_TIER := -m "not slow" -n auto --dist loadfile
 
 # ruff (pyproject.toml's rules) first, then the unit tier, then the slow tier (not run when the unit tier fails).
