@@ -67,7 +67,8 @@ study: install
 PYTEST = $(PY) -m pytest -q --durations=25 $(1); rc=$$?; \
   if [ $$rc -eq 5 ]; then echo 'error: no tests collected (pytest $(1))' >&2; exit 1; fi; exit $$rc
 # The unit tier: everything but the tests marked slow (the end-to-end pipeline runs, the public FlowNet
-# files, the Dask process cluster, the training beside a busy process), one pytest-xdist worker per CPU,
+# files, the Dask process cluster, the process drills: training beside a busy process, the flow store's
+# SIGKILL, the two-process render), one pytest-xdist worker per CPU,
 # each test file on one worker (its module fixtures computed once); the aim is 3 minutes on 2 cores. The
 # slow tier runs one test at a time: each uses every core (a pipeline, or a load on purpose), and some
 # hold wall-clock bounds.

@@ -213,6 +213,7 @@ def test_deleted_chunk_is_detected_and_recomputed(tmp_path, frames):
                                   expected_flow(frames, list(range(11))))
 
 
+@pytest.mark.slow  # a kill drill: a child process computing on every core, SIGKILLed, then a rerun
 def test_resume_after_sigkill_matches_an_uninterrupted_run(tmp_path, frames):
     variants = variants_for(frames)
     (tmp_path / "variants.json").write_text(json.dumps(variants))

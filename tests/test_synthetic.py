@@ -181,6 +181,7 @@ def test_default_set_is_car_like():
         np.testing.assert_allclose(poses[0, [0, 2], 3], [0.0, CAMERA_AHEAD], atol=1e-12)
 
 
+@pytest.mark.slow  # two spawned renderer processes beside the caller: every core
 def test_deterministic_bytes(tiny, tmp_path):
     """The same files whatever the worker count (two spawned renderers here, one in `tiny`)."""
     render_dataset(tmp_path / "again", ["08", "00"], frames=N, width=W, height=H, seed=0, progress=False, workers=2)
