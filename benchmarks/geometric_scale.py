@@ -26,7 +26,6 @@ from pipeline.datasets import open_raw_sequence
 from pipeline.evaluation.kitti_metric import evaluate_sequences
 from pipeline.io import atomic_path, map_per_core
 from pipeline.references.geometric import VoOptions, run_variant
-from pipeline.references.groundplane import GroundOptions
 from pipeline.variants import subsample
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,8 +84,7 @@ def main() -> None:
     cv2.setNumThreads(1)  # one sequence per core
     params = Params.load(args.params)
     spec = params.datasets["synthetic"]
-    vo = dataclasses.asdict(params.baseline.vo)
-    base = VoOptions(**{**vo, "ground": GroundOptions(**vo["ground"])})
+    base = VoOptions.from_settings(dataclasses.asdict(params.baseline.vo))
     sequences = [*spec.train, *spec.validation]
     rows = json.loads(RESULTS.read_text())["settings"] if args.only and RESULTS.exists() else {}
     print(f"synthetic {', '.join(sequences)} (training + validation), t % / r deg/m, segments, failed runs")

@@ -19,7 +19,6 @@ from pipeline.frames import FrameStore
 from pipeline.geometry import pair_targets
 from pipeline.io import atomic_path, map_per_core
 from pipeline.references.geometric import VoOptions, run_variant
-from pipeline.references.groundplane import GroundOptions
 from pipeline.references.status import STATUS_NAME, RunStatus, write_status
 from pipeline.references.trivial import constant_velocity, zero_motion
 from pipeline.variants import VARIANTS, blur_radius, gaussian_blur, read_index, select, subsample
@@ -43,8 +42,7 @@ def mean_training_target(params: Params, step: int) -> np.ndarray:
 
 def run(params: Params) -> None:
     spec, blur, settings = params.test_data, params.blur, params.baseline
-    vo = dataclasses.asdict(settings.vo)
-    options = VoOptions(**{**vo, "ground": GroundOptions(**vo["ground"])})
+    options = VoOptions.from_settings(dataclasses.asdict(settings.vo))
     index = select(read_index(experiments.variant_index(spec.name)), experiments.indexed_variants(experiments.TEST_VARIANTS),
                    spec.test)
     sequences = {s.name: s for s in open_sequences(spec) if s.name in spec.test}

@@ -126,8 +126,8 @@ def stop_and_creep() -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
 
 def test_stops_and_creeping_keep_the_metric_scale(stop_and_creep):
     """Through a stop and a creep the road scale holds: no failure, the stop is identity motion, the path
-    within 5 % of its length and the end within 5 % (measured: 2.7 % and 4.1 %; the free-plane scale of 2217643 and before held
-    0.89 m a frame through the creep: path 1.28 x, end 8.1 m off of 32.4 m)."""
+    within 5 % of its length and the end within 5 % (measured: 2.7 % and 4.1 %; the free-plane scale of
+    2217643 and before held 0.89 m a frame through the creep: path 1.28 x, end 8.1 m off of 32.4 m)."""
     images, K, gt = stop_and_creep
     result = run_mono_vo(images, K, scale="ground")
     assert not result.failed and result.stats["failed_pairs"] == 0

@@ -522,7 +522,8 @@ def test_training_recovers_a_learnable_mapping(tmp_path):
 def test_training_is_identical_beside_a_cpu_hungry_process(tmp_path, precision):
     """Two trainings of the tiny LS-VO on two threads, the second beside a busy-looping process (one
     of its threads preempted all along) and with a checkpoint after every epoch (timing decides
-    nothing): byte-identical weights, optimizer state and losses. bfloat16 too: `auto`'s choice on CPUs with bf16 units (emulated by oneDNN here)."""
+    nothing): byte-identical weights, optimizer state and losses. bfloat16 too: `auto`'s choice on
+    CPUs with bf16 units (emulated by oneDNN here)."""
     store = write_store(tmp_path / "bf.zarr", {"00_d1": 14, "01_d1": 10})
     sources = [(store, "00_d1"), (store, "01_d1")]
     config = dataclasses.replace(CONFIG, epochs=2, precision=precision)

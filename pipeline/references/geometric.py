@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -61,6 +61,12 @@ class VoOptions:
     scale_window: int = 3
     ground: GroundOptions = field(default_factory=GroundOptions)
     seed: int = 0
+
+    @classmethod
+    def from_settings(cls, values: Mapping) -> VoOptions:
+        """The options of a plain mapping of these fields, ``ground`` a mapping of GroundOptions' (params.yaml's
+        ``baseline.vo``, as the baseline stage and benchmarks read it)."""
+        return cls(**{**values, "ground": GroundOptions(**values["ground"])})
 
 
 @dataclass

@@ -4,11 +4,11 @@ A monocular two-view motion is known up to scale: with the baseline set to 1 the
 road lies at some height ``d`` below the camera. The camera's true height ``h`` then gives the
 metric scale ``h / d``. Road points are the inliers that project into the lower image region
 and lie below the camera. Only ``d`` is fitted per frame pair, as in VISO2-M: the densest band
-of the points' heights along the road normal of the camera's pitch. The pitch is the camera's
-mount, the same all drive long, so it is measured over the drive: the median pitch of the free
-3-D planes (RANSAC over point triples, normal near the camera's y axis) of the pairs with enough
-road points, a prior until `pitch_warmup` of them are in (`RoadPitch`). That takes the mount as
-fixed over a drive; the pitch's shake about it (braking, the road) stays in each pair's height. Fitting the free plane's
+of the points' heights along the road normal of the camera's pitch. The pitch is taken as the
+camera's mount, fixed over a drive, and measured over it: the median pitch of the free 3-D planes
+(RANSAC over point triples, normal near the camera's y axis) of the pairs with enough road points,
+a prior until `pitch_warmup` of them are in (`RoadPitch`); the pitch's shake about the mount
+(braking, the road) stays in each pair's height. Fitting the free plane's
 ``d`` per pair instead (the earlier scale) was worse on the synthetic training and validation
 drives: scales a factor 3-5 off in a tenth of the pairs, point triples of 15-30 noisy road points
 tilting the plane over; its d2 runs failed where no pair had 15 road points.
