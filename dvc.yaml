@@ -1,8 +1,12 @@
 # The paper's pipeline for the active `dataset` (params.yaml). Every stage is a thin `lsvo` command.
-# A stage's deps are its data, requirements.lock (the versions it runs with: a refreshed lock reruns
-# everything) and exactly the code it runs: the import closure of its stage module through stages/ and
-# pipeline/, imports inside functions and package __init__ files included (`lsvo dvc-yaml` fails naming
-# the stage and the file when a dep is missing or never run; tests/test_dvc_yaml.py runs it). Its params are read from
+# A stage's deps are its data and the fingerprint of exactly the code it runs, data/code/<module>.txt:
+# the md5 of requirements.lock (the versions it runs with: a refreshed lock reruns everything) and of
+# each file of the import closure of its stage module through stages/ and pipeline/, imports inside
+# functions and package __init__ files included. The `code` stage writes the fingerprints from the
+# code as it is (`lsvo code`, lsvo_cli/deps.py), so an edit reruns exactly the stages that run the
+# edited file, and a new import or module needs no edit here; `md5sum -c data/code/train.txt` lists
+# what a stage runs. (Listing the files instead made dvc.lock 5,820 lines, which DVC parses and
+# rewrites around every stage: 3.7 s a stage.) Its params are read from
 # data/params.resolved.yaml, which the `params` stage writes from params.yaml: every value validated and
 # resolved for the active profile, so that switching `profile` (or editing a value of the other profile)
 # reruns exactly the stages whose resolved settings change. The matrices read build.datasets (every
@@ -10,40 +14,28 @@
 # train.archs, train.seeds and flow.methods, as written in params.yaml (`lsvo params` checks them against
 # the active profile); the two trainings (d1, d1d3) are the paper's (pipeline/experiments.py). The flow,
 # train and predict stages are derived from the records of the variants, flow methods and trainings
-# (`lsvo dvc-yaml --write`, lsvo_cli/dvc_yaml.py): edit those, not the block between the markers.
+# (`lsvo dvc-yaml --write`, lsvo_cli/dvc_yaml.py): edit those, not the block between the markers;
+# `lsvo dvc-yaml` also checks that every stage depends on its fingerprint and on no code file itself.
 # No output is `persist`: long stages keep their resume points beside their outputs (<name>.resume.*,
 # pipeline.io.resumable_path), so that DVC's run cache restores a configuration that has run before
 # instead of recomputing it (it skips every stage with a persistent output, and every stage with an
 # uncached output other than a metric or a plot: dvc/stage/__init__.py, `no_cache_outs`).
 stages:
+  code:
+    cmd: lsvo code
+    deps:
+      - requirements.lock
+      - lsvo_cli
+      - pipeline
+      - stages
+    outs:
+      - data/code
+
   params:
     cmd: lsvo params
     deps:
       - params.yaml
-      - stages/__init__.py
-      - stages/common.py
-      - stages/params.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/flownet/__init__.py
-      - pipeline/flow/flownet/checkpoints.py
-      - pipeline/flow/flownet/correlation.py
-      - pipeline/flow/flownet/networks.py
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
+      - data/code/params.txt
     outs:
       - data/params.resolved.yaml
 
@@ -52,34 +44,7 @@ stages:
       dataset: ${build.datasets}
     cmd: lsvo data --dataset ${item.dataset}
     deps:
-      - requirements.lock
-      - stages/__init__.py
-      - stages/common.py
-      - stages/raw.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/datasets/synthetic/__init__.py
-      - pipeline/datasets/synthetic/dataset.py
-      - pipeline/datasets/synthetic/groundtruth.py
-      - pipeline/datasets/synthetic/motion.py
-      - pipeline/datasets/synthetic/render.py
-      - pipeline/datasets/synthetic/scene.py
-      - pipeline/datasets/synthetic/textures.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
+      - data/code/raw.txt
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}.source
@@ -97,28 +62,8 @@ stages:
       dataset: ${build.datasets}
     cmd: lsvo prepare --dataset ${item.dataset}
     deps:
-      - requirements.lock
+      - data/code/prepare.txt
       - data/raw/${item.dataset}
-      - stages/__init__.py
-      - stages/common.py
-      - stages/prepare.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -130,28 +75,8 @@ stages:
       dataset: ${build.datasets}
     cmd: lsvo variants --dataset ${item.dataset}
     deps:
-      - requirements.lock
+      - data/code/variants.txt
       - data/frames/${item.dataset}
-      - stages/__init__.py
-      - stages/common.py
-      - stages/variants.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -164,29 +89,9 @@ stages:
       dataset: ${build.datasets}
     cmd: lsvo blur --dataset ${item.dataset}
     deps:
-      - requirements.lock
+      - data/code/blur.txt
       - data/raw/${item.dataset}
       - data/frames/${item.dataset}
-      - stages/__init__.py
-      - stages/blur.py
-      - stages/common.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -199,26 +104,8 @@ stages:
       world: ${build.flownet_pretraining}
     cmd: lsvo flownet pretrain
     deps:
-      - requirements.lock
+      - data/code/flownet.txt
       - data/raw/${item.world}
-      - stages/__init__.py
-      - stages/common.py
-      - stages/flownet.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/flownet
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/schedule.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.world}.train
@@ -235,39 +122,8 @@ stages:
       variant: [d1, d2, d3]
     cmd: lsvo flow compute --dataset ${item.dataset} --method ${item.method} --variant ${item.variant}
     deps:
-      - requirements.lock
+      - data/code/flow.txt
       - data/variants/${item.dataset}/index.json
-      - stages/__init__.py
-      - stages/common.py
-      - stages/flow.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/brox.py
-      - pipeline/flow/classic.py
-      - pipeline/flow/dispatch.py
-      - pipeline/flow/flownet/__init__.py
-      - pipeline/flow/flownet/checkpoints.py
-      - pipeline/flow/flownet/correlation.py
-      - pipeline/flow/flownet/networks.py
-      - pipeline/flow/settings.py
-      - pipeline/flowstore/__init__.py
-      - pipeline/flowstore/compute.py
-      - pipeline/flowstore/kernels.py
-      - pipeline/flowstore/layout.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -284,39 +140,8 @@ stages:
       variant: [d2blur]
     cmd: lsvo flow compute --dataset ${item.dataset} --method ${item.method} --variant ${item.variant}
     deps:
-      - requirements.lock
+      - data/code/flow.txt
       - data/variants/${item.dataset}/blur
-      - stages/__init__.py
-      - stages/common.py
-      - stages/flow.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/brox.py
-      - pipeline/flow/classic.py
-      - pipeline/flow/dispatch.py
-      - pipeline/flow/flownet/__init__.py
-      - pipeline/flow/flownet/checkpoints.py
-      - pipeline/flow/flownet/correlation.py
-      - pipeline/flow/flownet/networks.py
-      - pipeline/flow/settings.py
-      - pipeline/flowstore/__init__.py
-      - pipeline/flowstore/compute.py
-      - pipeline/flowstore/kernels.py
-      - pipeline/flowstore/layout.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -332,40 +157,9 @@ stages:
       variant: [d1, d2, d3]
     cmd: lsvo flow compute --dataset ${item.dataset} --method flownet --variant ${item.variant}
     deps:
-      - requirements.lock
+      - data/code/flow.txt
       - data/variants/${item.dataset}/index.json
       - data/models/flownet/flownet.pt
-      - stages/__init__.py
-      - stages/common.py
-      - stages/flow.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/brox.py
-      - pipeline/flow/classic.py
-      - pipeline/flow/dispatch.py
-      - pipeline/flow/flownet/__init__.py
-      - pipeline/flow/flownet/checkpoints.py
-      - pipeline/flow/flownet/correlation.py
-      - pipeline/flow/flownet/networks.py
-      - pipeline/flow/settings.py
-      - pipeline/flowstore/__init__.py
-      - pipeline/flowstore/compute.py
-      - pipeline/flowstore/kernels.py
-      - pipeline/flowstore/layout.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -381,40 +175,9 @@ stages:
       variant: [d2blur]
     cmd: lsvo flow compute --dataset ${item.dataset} --method flownet --variant ${item.variant}
     deps:
-      - requirements.lock
+      - data/code/flow.txt
       - data/variants/${item.dataset}/blur
       - data/models/flownet/flownet.pt
-      - stages/__init__.py
-      - stages/common.py
-      - stages/flow.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/brox.py
-      - pipeline/flow/classic.py
-      - pipeline/flow/dispatch.py
-      - pipeline/flow/flownet/__init__.py
-      - pipeline/flow/flownet/checkpoints.py
-      - pipeline/flow/flownet/correlation.py
-      - pipeline/flow/flownet/networks.py
-      - pipeline/flow/settings.py
-      - pipeline/flowstore/__init__.py
-      - pipeline/flowstore/compute.py
-      - pipeline/flowstore/kernels.py
-      - pipeline/flowstore/layout.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - datasets.${item.dataset}
@@ -431,44 +194,8 @@ stages:
       seed: ${train.seeds}
     cmd: lsvo train --run ${item.flow}-${item.arch}-d1-s${item.seed}
     deps:
-      - requirements.lock
+      - data/code/train.txt
       - data/flow/${train_dataset}/${item.flow}/d1.zarr
-      - stages/__init__.py
-      - stages/common.py
-      - stages/train.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/flowcolor.py
-      - pipeline/flowstore/__init__.py
-      - pipeline/flowstore/kernels.py
-      - pipeline/flowstore/layout.py
-      - pipeline/flowstore/read.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/models/build.py
-      - pipeline/models/fastconv.py
-      - pipeline/models/losses.py
-      - pipeline/models/lsvo.py
-      - pipeline/models/stvo.py
-      - pipeline/schedule.py
-      - pipeline/variants.py
-      - pipeline/vo/__init__.py
-      - pipeline/vo/checkpoints.py
-      - pipeline/vo/device.py
-      - pipeline/vo/loader.py
-      - pipeline/vo/train.py
     params:
       - data/params.resolved.yaml:
           - train_dataset
@@ -497,45 +224,9 @@ stages:
       seed: ${train.seeds}
     cmd: lsvo train --run ${item.flow}-${item.arch}-d1d3-s${item.seed}
     deps:
-      - requirements.lock
+      - data/code/train.txt
       - data/flow/${train_dataset}/${item.flow}/d1.zarr
       - data/flow/${train_dataset}/${item.flow}/d3.zarr
-      - stages/__init__.py
-      - stages/common.py
-      - stages/train.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/flowcolor.py
-      - pipeline/flowstore/__init__.py
-      - pipeline/flowstore/kernels.py
-      - pipeline/flowstore/layout.py
-      - pipeline/flowstore/read.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/models/build.py
-      - pipeline/models/fastconv.py
-      - pipeline/models/losses.py
-      - pipeline/models/lsvo.py
-      - pipeline/models/stvo.py
-      - pipeline/schedule.py
-      - pipeline/variants.py
-      - pipeline/vo/__init__.py
-      - pipeline/vo/checkpoints.py
-      - pipeline/vo/device.py
-      - pipeline/vo/loader.py
-      - pipeline/vo/train.py
     params:
       - data/params.resolved.yaml:
           - train_dataset
@@ -564,43 +255,9 @@ stages:
       seed: ${train.seeds}
     cmd: lsvo predict --run ${item.flow}-${item.arch}-d1-s${item.seed}
     deps:
-      - requirements.lock
+      - data/code/predict.txt
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1-s${item.seed}/model.pt
       - data/flow/${dataset}/${item.flow}/d1.zarr
-      - stages/__init__.py
-      - stages/common.py
-      - stages/predict.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/flowcolor.py
-      - pipeline/flowstore/__init__.py
-      - pipeline/flowstore/kernels.py
-      - pipeline/flowstore/layout.py
-      - pipeline/flowstore/read.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/models/build.py
-      - pipeline/models/fastconv.py
-      - pipeline/models/lsvo.py
-      - pipeline/models/stvo.py
-      - pipeline/variants.py
-      - pipeline/vo/__init__.py
-      - pipeline/vo/checkpoints.py
-      - pipeline/vo/device.py
-      - pipeline/vo/loader.py
-      - pipeline/vo/predict.py
     params:
       - data/params.resolved.yaml:
           - dataset
@@ -616,44 +273,10 @@ stages:
       seed: ${train.seeds}
     cmd: lsvo predict --run ${item.flow}-${item.arch}-d1d3-s${item.seed}
     deps:
-      - requirements.lock
+      - data/code/predict.txt
       - data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt
       - data/flow/${dataset}/${item.flow}/d2.zarr
       - data/flow/${dataset}/${item.flow}/d2blur.zarr
-      - stages/__init__.py
-      - stages/common.py
-      - stages/predict.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/flowcolor.py
-      - pipeline/flowstore/__init__.py
-      - pipeline/flowstore/kernels.py
-      - pipeline/flowstore/layout.py
-      - pipeline/flowstore/read.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/models/build.py
-      - pipeline/models/fastconv.py
-      - pipeline/models/lsvo.py
-      - pipeline/models/stvo.py
-      - pipeline/variants.py
-      - pipeline/vo/__init__.py
-      - pipeline/vo/checkpoints.py
-      - pipeline/vo/device.py
-      - pipeline/vo/loader.py
-      - pipeline/vo/predict.py
     params:
       - data/params.resolved.yaml:
           - dataset
@@ -666,32 +289,11 @@ stages:
   baseline:
     cmd: lsvo baseline
     deps:
-      - requirements.lock
+      - data/code/baseline.txt
       - data/raw/${dataset}
       - data/frames/${dataset}
       - data/frames/${train_dataset}
       - data/variants/${dataset}/index.json
-      - stages/__init__.py
-      - stages/baseline.py
-      - stages/common.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/references
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - dataset
@@ -708,38 +310,10 @@ stages:
   evaluate:
     cmd: lsvo evaluate run
     deps:
-      - requirements.lock
+      - data/code/evaluate.txt
       - data/frames/${dataset}
       - data/variants/${dataset}/index.json
       - data/predictions/${dataset}
-      - stages/__init__.py
-      - stages/common.py
-      - stages/evaluate.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/evaluation/__init__.py
-      - pipeline/evaluation/ground_truth.py
-      - pipeline/evaluation/kitti_metric.py
-      - pipeline/evaluation/odometry_io.py
-      - pipeline/evaluation/results.py
-      - pipeline/evaluation/trajectory.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/references/__init__.py
-      - pipeline/references/status.py
-      - pipeline/variants.py
     params:
       - data/params.resolved.yaml:
           - dataset
@@ -755,47 +329,12 @@ stages:
   report:
     cmd: lsvo report
     deps:
-      - requirements.lock
+      - data/code/report.txt
       - data/frames/${dataset}
       - data/variants/${dataset}/index.json
       - data/evaluation/${dataset}
       - data/predictions/${dataset}
       - data/models/flownet/flownet.pt
-      - stages/__init__.py
-      - stages/common.py
-      - stages/report.py
-      - pipeline/__init__.py
-      - pipeline/config.py
-      - pipeline/datasets/__init__.py
-      - pipeline/datasets/download.py
-      - pipeline/datasets/kitti.py
-      - pipeline/datasets/malaga.py
-      - pipeline/datasets/sequence.py
-      - pipeline/errors.py
-      - pipeline/evaluation/__init__.py
-      - pipeline/evaluation/aggregate.py
-      - pipeline/evaluation/claims.py
-      - pipeline/evaluation/driving.py
-      - pipeline/evaluation/ground_truth.py
-      - pipeline/evaluation/odometry_io.py
-      - pipeline/evaluation/plots.py
-      - pipeline/evaluation/report.py
-      - pipeline/evaluation/report_pages.py
-      - pipeline/evaluation/report_table.py
-      - pipeline/evaluation/results.py
-      - pipeline/evaluation/trajectory.py
-      - pipeline/experiments.py
-      - pipeline/flow/__init__.py
-      - pipeline/flow/settings.py
-      - pipeline/frames.py
-      - pipeline/geometry.py
-      - pipeline/imaging.py
-      - pipeline/io.py
-      - pipeline/models/__init__.py
-      - pipeline/references/__init__.py
-      - pipeline/references/status.py
-      - pipeline/variants.py
-      - pipeline/versions.py
     params:
       - data/params.resolved.yaml:
           - profile

@@ -1,22 +1,34 @@
-"""dvc.yaml's code deps as the code runs them: each stage lists the import closure of its stage module.
+"""dvc.yaml's code deps as the code runs them: each stage depends on its stage module's code fingerprint.
 
-The closure follows imports at module level and inside functions through `pipeline` and `stages`,
-package `__init__`s included, PEP 562 lazy names through their package's `_HOMES` table, and the
-homes of a registry's records from the module that imports them by name (`RESOLVERS`). It is
-computed with `ast`: nothing is imported. `lsvo dvc-yaml` checks dvc.yaml against it, `rewrite`
-replaces each stage's code deps (a folder stands for all its files when the stage runs every one
-of them) and leaves every other line as it was; tests/test_dvc_yaml.py runs the check.
+The closure of a stage module is every file importing it runs: imports at module level and inside
+functions through `pipeline` and `stages`, package `__init__`s included, PEP 562 lazy names through
+their package's `_HOMES` table, and the homes of a registry's records from the module that imports
+them by name (`RESOLVERS`). It is computed with `ast`: nothing is imported.
+
+The `code` stage (`lsvo code`, the first of dvc.yaml; its deps requirements.lock and the folders
+lsvo_cli, pipeline and stages) writes one fingerprint a stage module, ``data/code/<module>.txt``: the
+md5 and path of requirements.lock and of each file of the closure (``md5sum -c`` reads it). Every
+other stage depends on its module's fingerprint instead of listing the files, so an edit to a file a
+stage runs reruns it, an edit to any other file does not, and a new import needs no edit of dvc.yaml.
+DVC rewrites the whole dvc.lock around every stage it runs (a pure-Python round trip): the file
+lists kept it at 5,820 lines and 3.7 s a rewrite, one fingerprint a stage at a third of that.
+`lsvo dvc-yaml` checks dvc.yaml (`problems`), `rewrite` puts each stage's fingerprint in place of
+its code deps and leaves every other line as it was; tests/test_dvc_yaml.py runs the check.
 """
 
 from __future__ import annotations
 
 import ast
+import hashlib
 from functools import cache
 from pathlib import Path
 
 import yaml
 
 PACKAGES = ("pipeline", "stages")  # the project's code a stage can run (stages never import the CLI)
+LOCK = "requirements.lock"  # the library versions every stage runs with
+CODE_DIR = "data/code"  # the fingerprints, the `code` stage's output
+CODE_COMMAND = "lsvo code"
 # Modules that import a registry record's home by name (`import_module`): each runs every home of the
 # records of its package's registry (`FlowMethod(name, label, home, ...)`, `Architecture(name, label, home, ...)`).
 RESOLVERS = {"pipeline/flow/dispatch.py": "pipeline.flow", "pipeline/models/build.py": "pipeline.models"}
@@ -148,46 +160,57 @@ def stage_command(cmd: str) -> tuple[str, ...]:
     return tuple(w for w in words[1:] if not w.startswith("-") and "$" not in w)[:2]
 
 
-def stage_closure(root: Path, cmd: str) -> set[str]:
-    """The files a dvc.yaml stage's command runs."""
+def stage_module(root: Path, cmd: str) -> str:
+    """The stage module a dvc.yaml stage's command runs: `lsvo flow compute ...` -> stages.flow."""
     commands = stage_modules(root)
     words = stage_command(cmd)
-    return closure(root, commands[words if words in commands else words[:1]])
+    return commands[words if words in commands else words[:1]]
 
 
 def is_code(dep: object) -> bool:
-    return isinstance(dep, str) and dep.split("/")[0] in PACKAGES
+    """A dep that stands for code: a project file, requirements.lock or a fingerprint."""
+    return isinstance(dep, str) and (dep.split("/")[0] in PACKAGES or dep == LOCK or dep.startswith(CODE_DIR + "/"))
+
+
+def fingerprint_path(module: str) -> str:
+    """Where the `code` stage writes a stage module's fingerprint: stages.flow -> data/code/flow.txt."""
+    return f"{CODE_DIR}/{module.rsplit('.', 1)[-1]}.txt"
+
+
+def stage_fingerprint(root: Path, cmd: str) -> str:
+    """The fingerprint a dvc.yaml stage's command depends on."""
+    return fingerprint_path(stage_module(root, cmd))
+
+
+def fingerprint(root: Path, module: str) -> str:
+    """`md5  path` lines (``md5sum``'s format) of requirements.lock and of `module`'s closure, sorted."""
+    files = [LOCK, *sorted(closure(root, module))]
+    return "".join(f"{hashlib.md5((root / f).read_bytes()).hexdigest()}  {f}\n" for f in files)
+
+
+def fingerprints(root: Path) -> dict[str, str]:
+    """Fingerprint path (relative to root) -> its text, for every stage module an `lsvo` command runs."""
+    return {fingerprint_path(module): fingerprint(root, module) for module in sorted(set(stage_modules(root).values()))}
 
 
 def problems(root: Path) -> list[str]:
-    """One line per stage of root/dvc.yaml whose code deps miss a file it runs or list one it never runs."""
+    """One line per stage of root/dvc.yaml whose code deps are not exactly its module's fingerprint."""
     lines = []
     for name, spec in yaml.safe_load((root / "dvc.yaml").read_text())["stages"].items():
-        runs = stage_closure(root, spec["cmd"])
-        listed = {d for d in spec.get("deps", []) if is_code(d)}
-        missing = sorted(f for f in runs if not any(f == d or f.startswith(d + "/") for d in listed))
-        unused = sorted(d for d in listed if not any(f == d or f.startswith(d + "/") for f in runs))
-        if missing:
-            lines.append(f"dvc.yaml stage {name} runs {', '.join(missing)} without listing it")
-        if unused:
-            lines.append(f"dvc.yaml stage {name} lists {', '.join(unused)}, which it never runs")
+        if spec["cmd"] == CODE_COMMAND:
+            continue
+        want = stage_fingerprint(root, spec["cmd"])
+        listed = [d for d in spec.get("deps", []) if is_code(d)]
+        if listed != [want]:
+            others = ", ".join(d for d in listed if d != want)
+            lines.append(f"dvc.yaml stage {name} " + (f"lists {others} as code, not only {want}" if others
+                                                       else f"does not depend on {want}, the code it runs"))
     return lines
 
 
-def listed_deps(root: Path, files: set[str]) -> list[str]:
-    """`files` as dvc.yaml lists them: a folder for one whose every .py file is run, stages first."""
-    out = set(files)
-    for folder in sorted({str(Path(f).parent) for f in files}, key=lambda d: d.count("/")):
-        if folder not in PACKAGES and {p.relative_to(root).as_posix() for p in (root / folder).rglob("*.py")} <= files:
-            out = {f for f in out if not f.startswith(folder + "/")} | {folder}
-    out = {f for f in out if not any(f != d and f.startswith(d + "/") for d in out)}
-    first = ("stages/__init__.py", "pipeline/__init__.py")
-    return sorted(out, key=lambda d: (not d.startswith("stages/"), d not in first, d))
-
-
 def rewrite(root: Path, text: str | None = None) -> str:
-    """`text` (default: root/dvc.yaml's) with each stage's code deps replaced by its closure (`listed_deps`),
-    at the place of its first code dep; every other line kept."""
+    """`text` (default: root/dvc.yaml's) with each stage's code deps replaced by its fingerprint, at the
+    place of its first code dep; every other line kept."""
     text = (root / "dvc.yaml").read_text() if text is None else text
     text = text.splitlines(keepends=True)
     stages = yaml.safe_load("".join(text))["stages"]
@@ -197,12 +220,12 @@ def rewrite(root: Path, text: str | None = None) -> str:
         bare = line.rstrip("\n")
         if bare.startswith("  ") and not bare.startswith("   ") and bare.strip().endswith(":"):
             current, in_deps = bare.strip()[:-1], False
-        if bare.strip() == "deps:" and current in stages:
+        if bare.strip() == "deps:" and current in stages and stages[current]["cmd"] != CODE_COMMAND:
             in_deps, written = True, False
         elif in_deps and bare.startswith("      - "):
             if is_code(bare[8:].strip()):
                 if not written:
-                    out += [f"      - {d}\n" for d in listed_deps(root, stage_closure(root, stages[current]["cmd"]))]
+                    out.append(f"      - {stage_fingerprint(root, stages[current]['cmd'])}\n")
                     written = True
                 continue
         elif in_deps and not bare.startswith("        "):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import yaml
 
-from lsvo_cli.deps import listed_deps, rewrite, stage_closure
+from lsvo_cli.deps import rewrite, stage_fingerprint
 from pipeline import experiments
 from pipeline.experiments import Run
 from pipeline.flow import METHODS
@@ -31,7 +31,6 @@ from pipeline.variants import VARIANTS
 BEGIN = "  # >>> derived stages: written by `lsvo dvc-yaml --write` (lsvo_cli/dvc_yaml.py); edit the records, not these\n"
 END = "  # <<< end of the derived stages\n"
 RESOLVED = "data/params.resolved.yaml"
-LOCK = "requirements.lock"
 TRAIN_PARAMS = ("train_dataset", "datasets.${train_dataset}.train", "datasets.${train_dataset}.validation",
                 "train.encoding.${item.flow}", "train.flow_scale", "train.color_max_norm", "train.rotation",
                 "train.buffer_chunks", "train.precision", "train.network", "train.mirror", "train.phases",
@@ -49,9 +48,8 @@ def flowed_variants(blurred: bool) -> list[str]:
 
 def _stage(root: Path, matrix: dict, cmd: str, data: list[str], params: list[str], outs: list[str],
            plots: list | None = None) -> dict:
-    """One stage: its deps are requirements.lock, `data` and the code `cmd` runs."""
-    stage = {"matrix": matrix, "cmd": cmd,
-             "deps": [LOCK, *data, *listed_deps(root, stage_closure(root, cmd))],
+    """One stage: its deps are `data` and the fingerprint of the code `cmd` runs."""
+    stage = {"matrix": matrix, "cmd": cmd, "deps": [stage_fingerprint(root, cmd), *data],
              "params": [{RESOLVED: params}], "outs": outs}
     if plots:
         stage["plots"] = plots

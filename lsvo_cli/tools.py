@@ -189,8 +189,8 @@ def model_summary(
 @command(app, "dvc-yaml")
 def dvc_yaml(write: bool = typer.Option(False, "--write", help="Rewrite dvc.yaml instead of checking it.")) -> None:
     """Check that dvc.yaml's derived stages (flow stores, trainings, predictions) are those of the records
-    (variants, flow methods, trainings) and that each stage lists exactly the code it runs (its stage
-    module's import closure); --write rewrites both (run it after adding a module or a record)."""
+    (variants, flow methods, trainings) and that each stage's code dep is its stage module's fingerprint
+    (written by `lsvo code`); --write rewrites both (run it after adding a record or a stage)."""
     from lsvo_cli.deps import problems
     from lsvo_cli.dvc_yaml import expected
 
@@ -205,4 +205,21 @@ def dvc_yaml(write: bool = typer.Option(False, "--write", help="Rewrite dvc.yaml
         found = problems(Path.cwd()) or ["dvc.yaml: the derived stages differ from the records' (variants, flow methods, trainings)"]
         more = f" (and {len(found) - 1} more)" if len(found) > 1 else ""
         raise InputError(f"{found[0]}{more}: `lsvo dvc-yaml --write` rewrites dvc.yaml")
-    typer.echo("dvc.yaml: the derived stages are the records', every stage lists exactly the code it runs")
+    typer.echo("dvc.yaml: the derived stages are the records', every stage depends on the fingerprint of its code")
+
+
+@command(app, "code")
+def code() -> None:
+    """The `code` stage: write data/code/<module>.txt for each stage module, the md5 and path of
+    requirements.lock and of every file the stage runs (its import closure); each stage depends on its
+    fingerprint, so a stage reruns exactly when the code it runs changes. `md5sum -c` checks one."""
+    from lsvo_cli.deps import CODE_DIR, fingerprints
+    from pipeline.io import atomic_path
+
+    root = Path.cwd()
+    written = fingerprints(root)
+    with atomic_path(root / CODE_DIR) as folder:
+        folder.mkdir()
+        for path, text in written.items():
+            (folder / Path(path).name).write_text(text)
+    typer.echo(f"{CODE_DIR}: the code of {len(written)} stage modules")

@@ -1,10 +1,12 @@
 """dvc.yaml is what the code runs: its derived stages (flow stores, trainings, predictions) are written
-from the records (`lsvo_cli.dvc_yaml`), and each stage lists exactly the code it runs (`lsvo_cli.deps`:
-the import closure of its stage module, computed with `ast`), so an edit to any file a stage runs reruns
-it, and an edit to a file it does not run does not; `lsvo dvc-yaml --write` rewrites both."""
+from the records (`lsvo_cli.dvc_yaml`), and each stage depends on the fingerprint of exactly the code it
+runs (`lsvo_cli.deps`: the md5s of the import closure of its stage module, computed with `ast`, written by
+the `code` stage), so an edit to any file a stage runs reruns it, and an edit to a file it does not run
+does not; `lsvo dvc-yaml --write` rewrites dvc.yaml."""
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 from pathlib import Path
 
@@ -12,16 +14,78 @@ import yaml
 from typer.testing import CliRunner
 
 from lsvo_cli import app
-from lsvo_cli.deps import closure, imported_modules, lazy_homes, problems, registry_homes, rewrite
+from lsvo_cli.deps import (
+    closure,
+    fingerprints,
+    imported_modules,
+    lazy_homes,
+    problems,
+    registry_homes,
+    rewrite,
+    stage_modules,
+)
 from lsvo_cli.dvc_yaml import derived_block, expected
 from pipeline import experiments, variants
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_every_stage_lists_exactly_the_code_it_runs():
-    """`lsvo dvc-yaml` finds nothing to change: each line names a stage and a missing or never-run file."""
+def test_every_stage_depends_on_the_fingerprint_of_its_code():
+    """`lsvo dvc-yaml` finds nothing to change: every stage but `code` has one code dep, its module's fingerprint."""
     assert problems(ROOT) == []
+    stages = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    assert stages["code"] == {"cmd": "lsvo code", "deps": ["requirements.lock", "lsvo_cli", "pipeline", "stages"],
+                              "outs": ["data/code"]}
+    assert stages["flow_flownet_blur"]["deps"][0] == "data/code/flow.txt"
+    assert stages["params"]["deps"] == ["params.yaml", "data/code/params.txt"]
+
+
+def copy_project(target: Path) -> Path:
+    """The project's code, dvc.yaml and params.yaml in `target` (no data)."""
+    for name in ("dvc.yaml", "params.yaml", "requirements.lock"):
+        shutil.copy2(ROOT / name, target / name)
+    for folder in ("pipeline", "stages", "lsvo_cli"):
+        shutil.copytree(ROOT / folder, target / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    return target
+
+
+def test_lsvo_code_writes_each_modules_closure_and_md5(tmp_path, monkeypatch):
+    """`lsvo code` in a copy of the project: one md5sum-format file a stage module, its lines the lock and
+    the module's closure; an edit changes the fingerprints of exactly the modules that run the file, a new
+    import the importer's, and an edit to a file no stage runs (the CLI's tools) none."""
+    project = copy_project(tmp_path)
+    monkeypatch.chdir(project)
+    runner = CliRunner()
+
+    def run() -> dict[str, str]:
+        result = runner.invoke(app, ["code"])
+        assert result.exit_code == 0, result.output
+        assert result.output == "data/code: the code of 12 stage modules\n"
+        return {p.name: p.read_text() for p in sorted((project / "data/code").iterdir())}
+
+    first = run()
+    assert set(first) == {f"{module.split('.')[-1]}.txt" for module in stage_modules(project).values()}
+    lines = first["train.txt"].splitlines()
+    assert lines[0] == f"{hashlib.md5((ROOT / 'requirements.lock').read_bytes()).hexdigest()}  requirements.lock"
+    listed = [line.split("  ", 1) for line in lines[1:]]
+    assert [path for _, path in listed] == sorted(closure(ROOT, "stages.train"))
+    assert all(md5 == hashlib.md5((ROOT / path).read_bytes()).hexdigest() for md5, path in listed)
+    assert first == {Path(k).name: v for k, v in fingerprints(ROOT).items()}
+
+    brox = project / "pipeline/flow/brox.py"
+    brox.write_text(brox.read_text() + "\n# edited\n")
+    changed = {name for name, text in run().items() if text != first[name]}
+    assert changed == {name for name, text in first.items() if "pipeline/flow/brox.py" in text} >= {"flow.txt"}
+    assert "train.txt" not in changed and "raw.txt" not in changed
+    (project / "pipeline/newmodule.py").write_text('"""A module only the report imports."""\n')
+    report = project / "stages/report.py"
+    report.write_text(report.read_text() + "\nimport pipeline.newmodule  # noqa: E402,F401\n")
+    third = run()
+    assert "pipeline/newmodule.py" in third["report.txt"]
+    assert [name for name in third if "pipeline/newmodule.py" in third[name]] == ["report.txt"]
+    tools = project / "lsvo_cli/tools.py"
+    tools.write_text(tools.read_text() + "\n# edited\n")
+    assert run() == third
 
 
 def test_the_committed_dvc_yaml_is_the_records():
@@ -31,8 +95,8 @@ def test_the_committed_dvc_yaml_is_the_records():
     assert stages["flow"]["matrix"]["variant"] == ["d1", "d2", "d3"]
     assert stages["flow_blur"]["matrix"]["variant"] == stages["flow_flownet_blur"]["matrix"]["variant"] == ["d2blur"]
     assert "data/models/flownet/flownet.pt" in stages["flow_flownet"]["deps"]
-    assert [d for d in stages["predict_d1d3"]["deps"] if d.startswith("data/")] == [
-        "data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt",
+    assert stages["predict_d1d3"]["deps"] == [
+        "data/code/predict.txt", "data/models/${train_dataset}/${item.flow}-${item.arch}-d1d3-s${item.seed}/model.pt",
         "data/flow/${dataset}/${item.flow}/d2.zarr", "data/flow/${dataset}/${item.flow}/d2blur.zarr"]
     assert stages["train_d1d3"]["cmd"] == "lsvo train --run ${item.flow}-${item.arch}-d1d3-s${item.seed}"
 
@@ -58,30 +122,27 @@ def test_a_new_variant_and_training_are_records_only(monkeypatch):
 
 
 def test_lsvo_dvc_yaml_checks_and_rewrites(tmp_path, monkeypatch):
-    """In a copy of the project: a dropped dep fails the check in one line naming the stage and the file
-    (exit 1); --write restores the committed file."""
-    for name in ("dvc.yaml", "params.yaml"):
-        shutil.copy2(ROOT / name, tmp_path / name)
-    for folder in ("pipeline", "stages", "lsvo_cli"):
-        shutil.copytree(ROOT / folder, tmp_path / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    """In a copy of the project: a code file listed in place of a stage's fingerprint fails the check in one
+    line naming the stage and the file (exit 1); --write restores the committed file."""
+    copy_project(tmp_path)
     text = (tmp_path / "dvc.yaml").read_text()
-    (tmp_path / "dvc.yaml").write_text(text.replace("      - pipeline/geometry.py\n", "", 1))
+    (tmp_path / "dvc.yaml").write_text(text.replace("      - data/code/prepare.txt\n", "      - pipeline/geometry.py\n", 1))
     monkeypatch.chdir(tmp_path)
     runner = CliRunner()
     result = runner.invoke(app, ["dvc-yaml"])
     assert result.exit_code == 1
-    assert result.output.strip() == ("error: dvc.yaml stage params runs pipeline/geometry.py without listing it: "
-                                     "`lsvo dvc-yaml --write` rewrites dvc.yaml")
+    assert result.output.strip() == ("error: dvc.yaml stage prepare lists pipeline/geometry.py as code, not only "
+                                     "data/code/prepare.txt: `lsvo dvc-yaml --write` rewrites dvc.yaml")
     assert runner.invoke(app, ["dvc-yaml", "--write"]).output == "dvc.yaml: rewritten\n"
     assert (tmp_path / "dvc.yaml").read_text() == text
     assert runner.invoke(app, ["dvc-yaml"]).exit_code == 0
 
 
-def test_rewrite_restores_a_dropped_dep_and_changes_nothing_else():
+def test_rewrite_puts_the_fingerprint_in_place_of_code_files_and_changes_nothing_else():
     text = (ROOT / "dvc.yaml").read_text()
     assert rewrite(ROOT, text) == text
-    dropped = text.replace("      - pipeline/flow/brox.py\n", "", 1)
-    assert dropped != text and rewrite(ROOT, dropped) == text
+    listed = text.replace("      - data/code/report.txt\n", "      - requirements.lock\n      - pipeline/io.py\n", 1)
+    assert listed != text and rewrite(ROOT, listed) == text
 
 
 def test_the_closure_follows_function_level_and_lazy_imports():

@@ -40,6 +40,14 @@ def results(pairs):
     return {method: km.evaluate_sequences(pairs, align=method) for method in ALIGNMENTS}
 
 
+@pytest.fixture(scope="module")
+def evo_frame_rotation_rpe(evo_paths) -> dict:
+    """evo's rotation RPE of consecutive frames (4.6 s: one so3_log per pair), computed once: an
+    alignment moves every pose by the same rotation R_a, and (R_a R_i)^T (R_a R_j) = R_i^T R_j."""
+    return evo_statistics(metrics.RPE(PoseRelation.rotation_angle_deg, 1, Unit.frames, pairs_from_reference=True),
+                          evo_paths)
+
+
 def evo_aligned(evo_paths, method: str, n: int = -1, origin: bool = False):
     """evo's own alignment, as evo_ape/evo_rpe do it (--align, --correct_scale, --n_to_align, --align_origin)."""
     gt, est = evo_paths
@@ -57,7 +65,7 @@ def evo_statistics(metric, data) -> dict:
 
 
 @pytest.mark.parametrize("method", ALIGNMENTS)
-def test_ate_and_rpe_equal_evo(results, evo_paths, method):
+def test_ate_and_rpe_equal_evo(results, evo_paths, evo_frame_rotation_rpe, method):
     data = evo_aligned(evo_paths, method)
     ours = results[method].sequences["00_gt"]
     ape = evo_statistics(metrics.APE(PoseRelation.translation_part), data)
@@ -66,7 +74,10 @@ def test_ate_and_rpe_equal_evo(results, evo_paths, method):
         assert getattr(ours.ate, key) == pytest.approx(ape[key], abs=1e-9)
     for block, delta, unit in ((ours.rpe.frames, 1, Unit.frames), (ours.rpe.metres, 100.0, Unit.meters)):
         for part, relation in ((block.t, PoseRelation.translation_part), (block.r, PoseRelation.rotation_angle_deg)):
-            rpe = evo_statistics(metrics.RPE(relation, delta, unit, pairs_from_reference=True), data)
+            if (relation, unit) == (PoseRelation.rotation_angle_deg, Unit.frames):
+                rpe = evo_frame_rotation_rpe
+            else:
+                rpe = evo_statistics(metrics.RPE(relation, delta, unit, pairs_from_reference=True), data)
             for key in EVO_STATISTICS:
                 assert getattr(part, key) == pytest.approx(rpe[key], abs=1e-9), (delta, relation, key)
     assert ours.rpe.frames.t.count == 4540 and ours.rpe.metres.t.count == 37
@@ -130,12 +141,13 @@ def test_kitti_metric_after_alignment(results):
     assert results["sim3"].t_err_pct == pytest.approx(0.627708, abs=1e-6)
 
 
-def test_report_fields_equal_evo(results, evo_paths):
+def test_report_fields_equal_evo(results, evo_paths, evo_frame_rotation_rpe):
     """The report's fixed numbers come from the estimate as given, whatever the alignment asked for."""
     evo_rmse = {align: evo_statistics(metrics.APE(PoseRelation.translation_part), evo_aligned(evo_paths, align))["rmse"]
                 for align in ("none", "se3", "sim3")}
-    evo_rmse.update({relation: evo_statistics(metrics.RPE(relation, 1, Unit.frames), evo_paths)["rmse"]
-                     for relation in (PoseRelation.translation_part, PoseRelation.rotation_angle_deg)})
+    evo_rmse[PoseRelation.translation_part] = evo_statistics(
+        metrics.RPE(PoseRelation.translation_part, 1, Unit.frames), evo_paths)["rmse"]
+    evo_rmse[PoseRelation.rotation_angle_deg] = evo_frame_rotation_rpe["rmse"]  # 1 frame: the same pairs
     for method in ALIGNMENTS:
         result = results[method]
         for ours, key in ((result.ate_unaligned_rmse_m, "none"), (result.ate_se3_rmse_m, "se3"),

@@ -373,16 +373,15 @@ def make_flow(method: str, device, params: dict):
 
 def test_a_new_flow_method_is_its_module_and_one_record(project):
     """A flow method added as a maintainer would: its module, one `register` line in pipeline/flow/__init__.py,
-    `lsvo dvc-yaml --write`, and params.yaml choosing it (flow.methods, train.flows, its encoding); no other
-    file is edited. `dvc repro` computes its stores, trains and predicts its runs and reports ST-VO (Throwaway)
+    and params.yaml choosing it (flow.methods, train.flows, its encoding); no other file is edited, dvc.yaml
+    included (`lsvo dvc-yaml` finds it exact: the flow stages' fingerprint picks up the module). `dvc repro` computes its stores, trains and predicts its runs and reports ST-VO (Throwaway)
     and LS-VO (Throwaway). The registry is read by every stage, so everything reruns: every output but
     FlowNet's (see the kill drill), the evaluations and the report comes back byte-identical."""
     before = outputs(project)
     (project / "pipeline/flow/throwaway.py").write_text(THROWAWAY)
     with open(project / "pipeline/flow/__init__.py", "a") as registry:
         registry.write('\nregister(FlowMethod("throwaway", "Throwaway", "throwaway"))\n')
-    assert lsvo(project, "dvc-yaml", "--write").returncode == 0
-    assert "pipeline/flow/throwaway.py" in (project / "dvc.yaml").read_text()
+    assert lsvo(project, "dvc-yaml").returncode == 0
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["flow"]["methods"].append("throwaway")
     params["train"]["flows"].append("throwaway")
@@ -393,6 +392,7 @@ def test_a_new_flow_method_is_its_module_and_one_record(project):
             for arch in ("stvo", "lsvo")}
     assert {"flow@synthetic-throwaway-d1", "flow@synthetic-throwaway-d2", "flow@synthetic-throwaway-d3",
             "flow_blur@synthetic-throwaway-d2blur", *runs, "evaluate", "report"} <= ran
+    assert "pipeline/flow/throwaway.py" in (project / "data/code/flow.txt").read_text()
     metrics = json.loads((project / "data/report/synthetic/metrics.json").read_text())
     for variant in ("d1", "d2", "d2 + blur"):
         for column in ("ST-VO (Throwaway)", "LS-VO (Throwaway)"):
@@ -400,5 +400,5 @@ def test_a_new_flow_method_is_its_module_and_one_record(project):
     assert "LS-VO (Throwaway)" in (project / "data/report/synthetic/report.md").read_text()
     after = outputs(project)
     kept = {path for path in before if "/flownet" not in path
-            and not path.startswith(("data/params.resolved.yaml", "data/evaluation/", "data/report/"))}
+            and not path.startswith(("data/code", "data/params.resolved.yaml", "data/evaluation/", "data/report/"))}
     assert {path: after[path] for path in kept} == {path: before[path] for path in kept}
