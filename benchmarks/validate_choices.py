@@ -10,6 +10,9 @@ resolution (what the flow stage stores). Nothing here reads a test sequence.
 
     .venv/bin/python -m benchmarks.validate_choices [--seeds 0 1] [--arch stvo] [--flow bf] [--only CHOICE ...]
 
+`lambda` (the reconstruction weight) is LS-VO's: `--arch lsvo`. A configuration two choices share (the
+default) is trained once per seed.
+
 Prints a table and writes benchmarks/results/validate_choices.json.
 """
 
@@ -42,6 +45,8 @@ CHOICES = {
     "beta": {"1000 (ours)": {"beta": 1000.0}, "20 (paper)": {"beta": 20.0}},
     "lr schedule": {"cosine (ours)": {"lr_schedule": "cosine"}, "constant (paper)": {"lr_schedule": "constant"}},
     "flow scale": {"1/255 (ours, the paper's)": {"flow_scale": 1 / 255}, "0.1": {"flow_scale": 0.1}},
+    # LS-VO only: the weight of the flow reconstruction term (total = pose + lambda * flow)
+    "lambda": {"1 (ours, the paper's)": {"flow_weight": 1.0}, "0.1": {"flow_weight": 0.1}, "10": {"flow_weight": 10.0}},
     "network": {"ours": {"network": "ours"}, "published": {"network": "published"}},
     "encoding": {"raw (ours)": {"encoding": "raw"}, "color (paper)": {"encoding": "color"}},
     "epochs": {"2 (ours)": {"epochs": 2}, "4": {"epochs": 4}},
@@ -168,30 +173,37 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--arch", default="stvo")
     parser.add_argument("--flow", default="bf")
-    parser.add_argument("--only", nargs="*", default=[*CHOICES, *FLOWNET_CHOICES, "d3 phases"],
-                        choices=[*CHOICES, *FLOWNET_CHOICES, "d3 phases"])
+    parser.add_argument("--only", nargs="*", choices=[*CHOICES, *FLOWNET_CHOICES, "d3 phases"],
+                        help="default: every choice (lambda with --arch lsvo only)")
     args = parser.parse_args()
+    if args.only is None:
+        args.only = [c for c in [*CHOICES, *FLOWNET_CHOICES, "d3 phases"] if c != "lambda" or args.arch == "lsvo"]
     params = Params.load(ROOT / "params.yaml")
     spec = params.train_data
     (validation,) = spec.validation
     store = str(ROOT / experiments.flow_store(spec.name, args.flow, "d1"))
     sources = [(store, f"{s}_d1") for s in spec.train + spec.validation]
+    if "lambda" in args.only and args.arch != "lsvo":
+        parser.error("lambda weighs LS-VO's reconstruction: give --arch lsvo")
     rows = []
     with tempfile.TemporaryDirectory() as scratch:
         flownet = flownet_rows(params, [c for c in args.only if c in FLOWNET_CHOICES], Path(scratch))
+        scored: dict = {}  # config -> its seed's result (the default is every choice's first value: trained once)
         for choice in (c for c in args.only if c in CHOICES):
             for label, overrides in CHOICES[choice].items():
                 per_seed = []
                 for seed in args.seeds:
                     base = train_config(params, experiments.Run(args.flow, args.arch, "d1", seed))
                     config = dataclasses.replace(base, **overrides)
-                    folder = Path(scratch) / f"{choice}-{label}-{seed}".replace(" ", "_").replace("/", "_")
-                    began = time.perf_counter()
-                    history = train(sources, folder, config, progress=False, resume=False, checkpoint_seconds=1e9)
-                    errors = validation_error(folder / "model.pt", store, validation,
-                                              ROOT / experiments.frame_store(spec.name, validation))
-                    per_seed.append({**errors, "val_pose": history[-1]["val_pose"],
-                                     "seconds": round(time.perf_counter() - began, 1)})
+                    if config not in scored:
+                        folder = Path(scratch) / f"run-{len(scored)}"
+                        began = time.perf_counter()
+                        history = train(sources, folder, config, progress=False, resume=False, checkpoint_seconds=1e9)
+                        errors = validation_error(folder / "model.pt", store, validation,
+                                                  ROOT / experiments.frame_store(spec.name, validation))
+                        scored[config] = {**errors, "val_pose": history[-1]["val_pose"],
+                                          "seconds": round(time.perf_counter() - began, 1)}
+                    per_seed.append(scored[config])
                 rows.append(summary_row(choice, label, args.seeds, per_seed))
         if "d3 phases" in args.only:
             rows += phase_rows(params, args.flow, args.arch, args.seeds, Path(scratch))

@@ -127,9 +127,9 @@ def project(tmp_path_factory, request) -> Iterator[Path]:
     failed = request.session.testsfailed
     ran = repro(project)
     shutil.copy2(project / "dvc.lock", project / FIRST_LOCK)
-    assert {"data@synthetic", "prepare@synthetic", "variants@synthetic", "blur@synthetic", "flownet_pretrain@synthetic",
+    assert {"code", "data@synthetic", "prepare@synthetic", "variants@synthetic", "blur@synthetic", "flownet_pretrain@synthetic",
             "baseline", "evaluate", "report"} <= set(ran)
-    assert len(ran) == 33
+    assert len(ran) == 34
     yield project
     if request.session.testsfailed == failed:
         shutil.rmtree(project, ignore_errors=True)
