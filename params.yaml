@@ -139,7 +139,7 @@ train:
     lr: 0.001
     lr_schedule: {quick: cosine, paper: constant}   # constant | cosine (per batch, to 0 at the last epoch)
     beta: {quick: 1000, paper: 20}   # rotation weight (the paper: 20); rotations (rad) vary ~70x less than translations (m)
-    flow_weight: 1.0      # lambda: total = pose + lambda * flow
+    flow_weight: 1.0      # lambda: total = pose + lambda * flow (validation 07, LS-VO, 2 seeds: 0.1 and 10 within the spread)
     flow_loss: {quick: signed, paper: clipped}   # pixel-wise RMSLE: signed | clipped at 1e-7 (the published code)
     pose_loss: paper      # paper | published
   stvo:

@@ -500,14 +500,14 @@ def test_retain_freed_memory_on_glibc():
 
 def test_training_recovers_a_learnable_mapping(tmp_path):
     """Flow that encodes the motion (u = 2 tz + noise, v = 10 a): ST-VO trained on one sequence predicts
-    tz and a of another, unseen one, within a quarter of their spread."""
+    tz and a of another, unseen one, within a quarter of their spread (8 epochs: 0.017 and 0.13 of it)."""
     store = write_store(tmp_path / "map.zarr", {"00_d1": 160, "01_d1": 40}, seed=3)
     for name in ("00_d1", "01_d1"):  # write_store's tx is the pair index: no flow explains it, zero it
         group = zarr.open_group(store, mode="a")[name]
         pose = group["pose_rel"][:]
         pose[:, 0] = 0.0
         group["pose_rel"][:] = pose
-    config = train_config("stvo", epochs=12, batch_size=16, lr=1e-3, lr_schedule="cosine", flow_scale=0.5,
+    config = train_config("stvo", epochs=8, batch_size=16, lr=1e-3, lr_schedule="cosine", flow_scale=0.5,
                           beta=20.0, val_sequences=("01",), mirror=False)  # no camera's flow: mirroring breaks it
     train([(store, "00_d1"), (store, "01_d1")], tmp_path / "m", config, num_threads=1, progress=False)
     predicted = Predictor.load(tmp_path / "m" / "model.pt").targets(store, "01_d1")
