@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 TORCH ?= torch==2.13.0
 UV ?= uv==0.13.15
 export DVC_NO_ANALYTICS := 1
-# uv installs without bytecode; where PYTHONDONTWRITEBYTECODE is set, each of the pipeline's 33
+# uv installs without bytecode; where PYTHONDONTWRITEBYTECODE is set, each of the pipeline's 34
 # processes would compile numpy, zarr, dask, numba, typer... from source again (about 1 s a stage).
 unexport PYTHONDONTWRITEBYTECODE
 

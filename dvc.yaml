@@ -3,9 +3,10 @@
 # the md5 of requirements.lock (the versions it runs with: a refreshed lock reruns everything) and of
 # each file of the import closure of its stage module through stages/ and pipeline/, imports inside
 # functions and package __init__ files included. The `code` stage writes the fingerprints from the
-# code as it is (`lsvo code`, lsvo_cli/deps.py), so an edit reruns exactly the stages that run the
-# edited file, and a new import or module needs no edit here; `md5sum -c data/code/train.txt` lists
-# what a stage runs. (Listing the files instead made dvc.lock 5,820 lines, which DVC parses and
+# code as it is (`lsvo code`, lsvo_cli/deps.py; the CLI files a stage command runs included), so an
+# edit reruns exactly the stages that run the edited file, and a new import or module needs no edit
+# here; `md5sum -c data/code/train.txt` lists what a stage runs. An edit shows in `dvc status` once
+# `code` has rerun (`dvc repro code`; `dvc repro` runs it first). (Listing the files instead made dvc.lock 5,820 lines, which DVC parses and
 # rewrites around every stage: 3.7 s a stage.) Its params are read from
 # data/params.resolved.yaml, which the `params` stage writes from params.yaml: every value validated and
 # resolved for the active profile, so that switching `profile` (or editing a value of the other profile)
@@ -34,8 +35,8 @@ stages:
   params:
     cmd: lsvo params
     deps:
-      - params.yaml
       - data/code/params.txt
+      - params.yaml
     outs:
       - data/params.resolved.yaml
 

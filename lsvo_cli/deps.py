@@ -7,7 +7,8 @@ them by name (`RESOLVERS`). It is computed with `ast`: nothing is imported.
 
 The `code` stage (`lsvo code`, the first of dvc.yaml; its deps requirements.lock and the folders
 lsvo_cli, pipeline and stages) writes one fingerprint a stage module, ``data/code/<module>.txt``: the
-md5 and path of requirements.lock and of each file of the closure (``md5sum -c`` reads it). Every
+md5 and path of requirements.lock, of the CLI files a stage command runs (`CLI_FILES` and what they
+import) and of each file of the closure (``md5sum -c`` reads it). Every
 other stage depends on its module's fingerprint instead of listing the files, so an edit to a file a
 stage runs reruns it, an edit to any other file does not, and a new import needs no edit of dvc.yaml.
 DVC rewrites the whole dvc.lock around every stage it runs (a pure-Python round trip): the file
@@ -25,10 +26,14 @@ from pathlib import Path
 
 import yaml
 
+from pipeline.errors import InputError
+
 PACKAGES = ("pipeline", "stages")  # the project's code a stage can run (stages never import the CLI)
 LOCK = "requirements.lock"  # the library versions every stage runs with
 CODE_DIR = "data/code"  # the fingerprints, the `code` stage's output
 CODE_COMMAND = "lsvo code"
+# What every stage command runs before its stage module: the app, the one-line-error wrapper, the commands.
+CLI_FILES = ("lsvo_cli/__init__.py", "lsvo_cli/base.py", "lsvo_cli/stages.py")
 # Modules that import a registry record's home by name (`import_module`): each runs every home of the
 # records of its package's registry (`FlowMethod(name, label, home, ...)`, `Architecture(name, label, home, ...)`).
 RESOLVERS = {"pipeline/flow/dispatch.py": "pipeline.flow", "pipeline/models/build.py": "pipeline.models"}
@@ -147,7 +152,7 @@ def stage_modules(root: Path) -> dict[tuple[str, ...], str]:
                 modules = [f"stages.{alias.name}" for inner in ast.walk(node)
                            if isinstance(inner, ast.ImportFrom) and inner.module == "stages" for alias in inner.names]
                 if len(modules) != 1:
-                    raise ValueError(f"lsvo {' '.join(words)} imports {modules}: one stage module each")
+                    raise InputError(f"lsvo_cli/stages.py: lsvo {' '.join(words)} imports {modules}: one stage module each")
                 commands[words] = modules[0]
     return commands
 
@@ -156,7 +161,7 @@ def stage_command(cmd: str) -> tuple[str, ...]:
     """The command words of a dvc.yaml cmd: `lsvo flow compute --dataset x` -> ("flow", "compute")."""
     words = cmd.split()
     if words[0] != "lsvo":
-        raise ValueError(f"stage command {cmd!r} is not an lsvo command")
+        raise InputError(f"dvc.yaml: stage command {cmd!r} is not an lsvo command")
     return tuple(w for w in words[1:] if not w.startswith("-") and "$" not in w)[:2]
 
 
@@ -164,7 +169,21 @@ def stage_module(root: Path, cmd: str) -> str:
     """The stage module a dvc.yaml stage's command runs: `lsvo flow compute ...` -> stages.flow."""
     commands = stage_modules(root)
     words = stage_command(cmd)
-    return commands[words if words in commands else words[:1]]
+    for key in (words, words[:1]):
+        if key in commands:
+            return commands[key]
+    raise InputError(f"dvc.yaml: {cmd!r} is not a stage command of lsvo_cli/stages.py")
+
+
+def cli_closure(root: Path) -> set[str]:
+    """The CLI files every stage command runs and the closure of the project modules they import, the
+    stage modules that stages.py imports inside its commands (one a command) left out."""
+    stage_names = set(stage_modules(root).values())
+    files = set(CLI_FILES)
+    for path in CLI_FILES:
+        for name in imported_modules(root, root / path) - stage_names:
+            files |= closure(root, name)
+    return files
 
 
 def is_code(dep: object) -> bool:
@@ -183,13 +202,16 @@ def stage_fingerprint(root: Path, cmd: str) -> str:
 
 
 def fingerprint(root: Path, module: str) -> str:
-    """`md5  path` lines (``md5sum``'s format) of requirements.lock and of `module`'s closure, sorted."""
-    files = [LOCK, *sorted(closure(root, module))]
+    """`md5  path` lines (``md5sum``'s format) of requirements.lock, the CLI a stage command runs
+    (`cli_closure`) and `module`'s closure, sorted."""
+    files = [LOCK, *sorted(closure(root, module) | cli_closure(root))]
     return "".join(f"{hashlib.md5((root / f).read_bytes()).hexdigest()}  {f}\n" for f in files)
 
 
 def fingerprints(root: Path) -> dict[str, str]:
     """Fingerprint path (relative to root) -> its text, for every stage module an `lsvo` command runs."""
+    for cached in (_parsed, _imported, lazy_homes, registry_homes):  # the files may have changed in this process
+        cached.cache_clear()
     return {fingerprint_path(module): fingerprint(root, module) for module in sorted(set(stage_modules(root).values()))}
 
 
@@ -209,26 +231,27 @@ def problems(root: Path) -> list[str]:
 
 
 def rewrite(root: Path, text: str | None = None) -> str:
-    """`text` (default: root/dvc.yaml's) with each stage's code deps replaced by its fingerprint, at the
-    place of its first code dep; every other line kept."""
+    """`text` (default: root/dvc.yaml's) with each stage's code deps replaced by its fingerprint, the first
+    of its deps (a `deps:` list added after its cmd where it has none); every other line kept."""
     text = (root / "dvc.yaml").read_text() if text is None else text
-    text = text.splitlines(keepends=True)
-    stages = yaml.safe_load("".join(text))["stages"]
+    lines = text.splitlines(keepends=True)
+    stages = yaml.safe_load(text)["stages"]
     out: list[str] = []
-    current, in_deps, written = None, False, False
-    for line in text:
+    current, in_deps = None, False
+    for line in lines:
         bare = line.rstrip("\n")
         if bare.startswith("  ") and not bare.startswith("   ") and bare.strip().endswith(":"):
             current, in_deps = bare.strip()[:-1], False
-        if bare.strip() == "deps:" and current in stages and stages[current]["cmd"] != CODE_COMMAND:
-            in_deps, written = True, False
-        elif in_deps and bare.startswith("      - "):
-            if is_code(bare[8:].strip()):
-                if not written:
-                    out.append(f"      - {stage_fingerprint(root, stages[current]['cmd'])}\n")
-                    written = True
-                continue
-        elif in_deps and not bare.startswith("        "):
+        coded = current in stages and stages[current]["cmd"] != CODE_COMMAND
+        if coded and bare.strip() == "deps:":
+            in_deps = True
+            out += [line, f"      - {stage_fingerprint(root, stages[current]['cmd'])}\n"]
+            continue
+        if in_deps and bare.startswith("      - ") and is_code(bare[8:].strip()):
+            continue
+        if in_deps and not bare.startswith("      "):
             in_deps = False
         out.append(line)
+        if coded and bare.startswith("    cmd:") and "deps" not in stages[current]:
+            out += ["    deps:\n", f"      - {stage_fingerprint(root, stages[current]['cmd'])}\n"]
     return "".join(out)

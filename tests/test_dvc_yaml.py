@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from lsvo_cli import app
 from lsvo_cli.deps import (
+    cli_closure,
     closure,
     fingerprints,
     imported_modules,
@@ -37,7 +38,7 @@ def test_every_stage_depends_on_the_fingerprint_of_its_code():
     assert stages["code"] == {"cmd": "lsvo code", "deps": ["requirements.lock", "lsvo_cli", "pipeline", "stages"],
                               "outs": ["data/code"]}
     assert stages["flow_flownet_blur"]["deps"][0] == "data/code/flow.txt"
-    assert stages["params"]["deps"] == ["params.yaml", "data/code/params.txt"]
+    assert stages["params"]["deps"] == ["data/code/params.txt", "params.yaml"]
 
 
 def copy_project(target: Path) -> Path:
@@ -68,7 +69,9 @@ def test_lsvo_code_writes_each_modules_closure_and_md5(tmp_path, monkeypatch):
     lines = first["train.txt"].splitlines()
     assert lines[0] == f"{hashlib.md5((ROOT / 'requirements.lock').read_bytes()).hexdigest()}  requirements.lock"
     listed = [line.split("  ", 1) for line in lines[1:]]
-    assert [path for _, path in listed] == sorted(closure(ROOT, "stages.train"))
+    assert [path for _, path in listed] == sorted(closure(ROOT, "stages.train") | cli_closure(ROOT))
+    assert {"lsvo_cli/stages.py", "lsvo_cli/base.py", "stages/train.py"} <= {path for _, path in listed}
+    assert "stages/flow.py" not in first["train.txt"] and "lsvo_cli/tools.py" not in first["train.txt"]
     assert all(md5 == hashlib.md5((ROOT / path).read_bytes()).hexdigest() for md5, path in listed)
     assert first == {Path(k).name: v for k, v in fingerprints(ROOT).items()}
 
@@ -83,9 +86,12 @@ def test_lsvo_code_writes_each_modules_closure_and_md5(tmp_path, monkeypatch):
     third = run()
     assert "pipeline/newmodule.py" in third["report.txt"]
     assert [name for name in third if "pipeline/newmodule.py" in third[name]] == ["report.txt"]
-    tools = project / "lsvo_cli/tools.py"
+    tools = project / "lsvo_cli/tools.py"  # the analysts' commands: no stage runs them
     tools.write_text(tools.read_text() + "\n# edited\n")
     assert run() == third
+    commands = project / "lsvo_cli/stages.py"  # every stage command's wrapper
+    commands.write_text(commands.read_text() + "\n# edited\n")
+    assert all(text != third[name] for name, text in run().items())
 
 
 def test_the_committed_dvc_yaml_is_the_records():
@@ -143,6 +149,21 @@ def test_rewrite_puts_the_fingerprint_in_place_of_code_files_and_changes_nothing
     assert rewrite(ROOT, text) == text
     listed = text.replace("      - data/code/report.txt\n", "      - requirements.lock\n      - pipeline/io.py\n", 1)
     assert listed != text and rewrite(ROOT, listed) == text
+    dropped = text.replace("      - data/code/prepare.txt\n", "", 1)
+    assert dropped != text and rewrite(ROOT, dropped) == text
+    new_stage = "stages:\n  report:\n    cmd: lsvo report\n    outs:\n      - data/report\n"
+    assert rewrite(ROOT, new_stage) == ("stages:\n  report:\n    cmd: lsvo report\n    deps:\n"
+                                        "      - data/code/report.txt\n    outs:\n      - data/report\n")
+
+
+def test_a_command_that_is_no_stage_is_one_line_error(tmp_path, monkeypatch):
+    copy_project(tmp_path)
+    text = (tmp_path / "dvc.yaml").read_text()
+    (tmp_path / "dvc.yaml").write_text(text.replace("cmd: lsvo report", "cmd: lsvo nosuch", 1))
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(app, ["dvc-yaml"])
+    assert result.exit_code == 1
+    assert result.output == "error: dvc.yaml: 'lsvo nosuch' is not a stage command of lsvo_cli/stages.py\n"
 
 
 def test_the_closure_follows_function_level_and_lazy_imports():

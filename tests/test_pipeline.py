@@ -168,7 +168,8 @@ def test_second_repro_does_nothing(project):
 
 
 def status(project: Path) -> set[str]:
-    """The stages `dvc status` lists as changed, after the `params` stage has resolved params.yaml."""
+    """The stages `dvc status` lists as changed, after the `params` stage has resolved params.yaml (and,
+    upstream of it, the `code` stage has written the code fingerprints)."""
     repro(project, "params")
     result = subprocess.run([sys.executable, "-m", "dvc", "status", "--json"], cwd=project, env=tool_env(project),
                             capture_output=True, text=True, check=True)
