@@ -201,18 +201,16 @@ def stage_fingerprint(root: Path, cmd: str) -> str:
     return fingerprint_path(stage_module(root, cmd))
 
 
-def fingerprint(root: Path, module: str) -> str:
-    """`md5  path` lines (``md5sum``'s format) of requirements.lock, the CLI a stage command runs
-    (`cli_closure`) and `module`'s closure, sorted."""
-    files = [LOCK, *sorted(closure(root, module) | cli_closure(root))]
-    return "".join(f"{hashlib.md5((root / f).read_bytes()).hexdigest()}  {f}\n" for f in files)
-
-
 def fingerprints(root: Path) -> dict[str, str]:
-    """Fingerprint path (relative to root) -> its text, for every stage module an `lsvo` command runs."""
+    """Fingerprint path (relative to root) -> its text, for every stage module an `lsvo` command runs:
+    `md5  path` lines (``md5sum``'s format) of requirements.lock, then, sorted, the CLI a stage command
+    runs (`cli_closure`) and the module's closure. Each file is read once."""
     for cached in (_parsed, _imported, lazy_homes, registry_homes):  # the files may have changed in this process
         cached.cache_clear()
-    return {fingerprint_path(module): fingerprint(root, module) for module in sorted(set(stage_modules(root).values()))}
+    cli = cli_closure(root)
+    files = {module: [LOCK, *sorted(closure(root, module) | cli)] for module in sorted(set(stage_modules(root).values()))}
+    md5 = {f: hashlib.md5((root / f).read_bytes()).hexdigest() for f in set().union(*files.values())}
+    return {fingerprint_path(module): "".join(f"{md5[f]}  {f}\n" for f in listed) for module, listed in files.items()}
 
 
 def problems(root: Path) -> list[str]:

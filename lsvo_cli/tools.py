@@ -211,7 +211,8 @@ def dvc_yaml(write: bool = typer.Option(False, "--write", help="Rewrite dvc.yaml
 @command(app, "code")
 def code() -> None:
     """The `code` stage: write data/code/<module>.txt for each stage module, the md5 and path of
-    requirements.lock and of every file the stage runs (its import closure); each stage depends on its
+    requirements.lock and of every file its stage command runs (the CLI and the module's import
+    closure: lsvo_cli/deps.py); each stage depends on its
     fingerprint, so a stage reruns exactly when the code it runs changes. `md5sum -c` checks one."""
     from lsvo_cli.deps import CODE_DIR, fingerprints
     from pipeline.io import atomic_path
