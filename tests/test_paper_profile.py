@@ -93,7 +93,7 @@ def test_paper_profile_runs_end_to_end(tmp_path):
     import shutil
 
     import zarr
-    from test_pipeline import lsvo, make_project, repro, set_param
+    from test_pipeline import lsvo, make_project, repro, set_param, stage_names
 
     from pipeline import experiments
     from pipeline.io import load_torch, sha256_file
@@ -113,9 +113,10 @@ def test_paper_profile_runs_end_to_end(tmp_path):
     weights = sha256_file(project / checkpoint)
 
     ran = repro(project)
-    assert {"params", "data@synthetic", "prepare@synthetic", "variants@synthetic", "blur@synthetic", "baseline",
-            "evaluate", "report"} <= set(ran)
-    assert not any(stage.startswith("flownet_pretrain") for stage in ran) and len(ran) == 32
+    assert {"code", "params", "data@synthetic", "prepare@synthetic", "variants@synthetic", "blur@synthetic",
+            "baseline", "evaluate", "report"} <= set(ran)
+    # every stage of the graph ran once, but FlowNet's pretraining (the paper's FlowNet is imported)
+    assert sorted(ran) == sorted(s for s in stage_names(project) if not s.startswith("flownet_pretrain"))
     assert sha256_file(project / checkpoint) == weights and check_imported(project / checkpoint)["source"] == "clement"
 
     # the paper's settings, as the stages read them (data/params.resolved.yaml) ...

@@ -89,6 +89,13 @@ def repro(project: Path, *args: str) -> list[str]:
     return re.findall(r"Running stage '([^']+)'", result.stdout)
 
 
+def stage_names(project: Path) -> list[str]:
+    """Every stage of `project`'s graph, its foreach stages expanded (`dvc stage list`)."""
+    result = subprocess.run([sys.executable, "-m", "dvc", "stage", "list", "--name-only"], cwd=project,
+                            env=tool_env(project), capture_output=True, text=True, check=True)
+    return result.stdout.split()
+
+
 def kill_repro_when(project: Path, ready, timeout: float = 900) -> None:
     """Start `dvc repro` in `project` and SIGKILL its whole process group once ready() holds."""
     proc = subprocess.Popen([sys.executable, "-m", "dvc", "repro"], cwd=project, env=tool_env(project),
@@ -129,7 +136,7 @@ def project(tmp_path_factory, request) -> Iterator[Path]:
     shutil.copy2(project / "dvc.lock", project / FIRST_LOCK)
     assert {"code", "data@synthetic", "prepare@synthetic", "variants@synthetic", "blur@synthetic", "flownet_pretrain@synthetic",
             "baseline", "evaluate", "report"} <= set(ran)
-    assert len(ran) == 34
+    assert sorted(ran) == sorted(stage_names(project))  # every stage, once
     yield project
     if request.session.testsfailed == failed:
         shutil.rmtree(project, ignore_errors=True)
