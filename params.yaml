@@ -30,8 +30,8 @@ datasets:
     validation: ["07"]    # every choice of the default profile is made on it; 08-10 only score the final runs
     test: ["08", "09", "10"]
     resolution: {quick: [150, 47], paper: [300, 94]}   # network input width, height (quick: half the paper's, the CPU budget)
-    color: true
-    camera: image_2
+    color: true           # the grey frames replicated to 3 channels, as kitti-mini's
+    camera: image_0       # the rendered camera: image_0 grey (KITTI's reference camera, as kitti-mini) or image_2 colour
     layout: kitti
   kitti:
     source: download      # or a folder holding a local KITTI odometry copy

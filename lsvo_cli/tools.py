@@ -22,17 +22,18 @@ def synth(
     height: int = 188,
     seed: int = 0,
     workers: int = typer.Option(2, help="Render processes."),
+    camera: str = typer.Option("image_0", help="The rendered camera: image_0 (grey, KITTI's) or image_2 (colour)."),
 ) -> None:
     """Render the built-in synthetic driving world in the KITTI odometry layout.
 
-    Writes sequences/NN/image_2/*.png, times.txt, calib.txt, gt_depth.h5 (per-frame depth) and
+    Writes sequences/NN/<camera>/*.png, times.txt, calib.txt, gt_depth.h5 (per-frame depth) and
     poses/NN.txt. The same seed gives byte-identical files.
     """
     from pipeline.datasets.synthetic import render_dataset
     from stages.common import quiet
 
     render_dataset(out, sequences=[f"{i:02d}" for i in range(sequences)], frames=frames, width=width,
-                   height=height, seed=seed, workers=workers, progress=not quiet())
+                   height=height, seed=seed, workers=workers, progress=not quiet(), camera=camera)
 
 
 @command(download_app, "kitti")

@@ -24,7 +24,8 @@ def run(params: Params, dataset: str | None = None) -> None:
         log.info("render the synthetic world: %d sequences, %d frames (%s)", len(spec.sequences),
                  sum(frames.values()), ", ".join(f"{k} {v}" for k, v in frames.items()))
         render_dataset(target, sequences=spec.sequences, frames=frames, width=synth.width,
-                       height=synth.height, seed=synth.seed, workers=synth.workers, progress=not quiet())
+                       height=synth.height, seed=synth.seed, workers=synth.workers, progress=not quiet(),
+                       camera=spec.camera)
     elif spec.layout == "malaga":
         from pipeline.datasets.malaga import download_malaga, import_malaga
 

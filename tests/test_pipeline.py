@@ -286,7 +286,7 @@ def test_bad_data_gives_one_clear_line_and_nothing_downstream(project):
     frames = project / "data/frames/synthetic/09.h5"
     before = frames.read_bytes()
     cases = [
-        (raw / "sequences/09/image_2/000010.png", lambda b: b[: len(b) // 2], "prepare", "000010.png"),
+        (raw / "sequences/09/image_0/000010.png", lambda b: b[: len(b) // 2], "prepare", "000010.png"),
         (raw / "poses/09.txt", lambda b: b"\n".join(b.split(b"\n")[:20]), "prepare", "poses/09.txt"),
     ]
     for path, damage, command, named in cases:

@@ -23,7 +23,7 @@ from pipeline.datasets.synthetic import (
     sequence_gt_flow,
     sequence_trajectory,
 )
-from pipeline.datasets.synthetic.dataset import sequence_rng
+from pipeline.datasets.synthetic.dataset import calibration, sequence_rng
 from pipeline.datasets.synthetic.motion import CAMERA_AHEAD
 from pipeline.geometry import invert
 
@@ -61,10 +61,15 @@ def test_kitti_layout_and_reader(tiny):
     assert K[0, 0] == pytest.approx(0.58 * W) and K[0, 2] == pytest.approx((W - 1) / 2)
     calib = read_calib(tiny / "sequences" / "08" / "calib.txt")
     assert sorted(calib) == ["P0", "P1", "P2", "P3"]
+    # the rendered camera is KITTI's grey reference camera image_0; KITTI's stereo offsets around it
     baselines = {k: -calib[k][0, 3] / K[0, 0] for k in calib}
-    assert baselines == pytest.approx({"P0": 0.06, "P1": 0.60, "P2": 0.0, "P3": 0.54})
+    assert baselines == pytest.approx({"P0": 0.0, "P1": 0.54, "P2": -0.06, "P3": 0.48})
+    colour = calibration(W, H, "image_2")
+    assert {k: -colour[k][0, 3] / K[0, 0] for k in colour} == pytest.approx({"P0": 0.06, "P1": 0.60, "P2": 0.0,
+                                                                            "P3": 0.54})
+    assert seq.image_paths[0].parent.name == "image_0"
     image = cv2.imread(str(seq.image_paths[0]), cv2.IMREAD_UNCHANGED)
-    assert image.shape == (H, W, 3) and image.dtype == np.uint8
+    assert image.shape == (H, W) and image.dtype == np.uint8
     depth = load_depth(tiny, "08")
     assert depth.shape == (N, H, W) and depth.dtype == np.float32
     assert np.isinf(depth).any() and np.nanmin(depth) > 0.5  # sky, and nothing touches the camera
@@ -76,14 +81,17 @@ def test_warping_by_gt_flow_reproduces_frames(tiny):
     K = seq.camera[:, :3]
     images = [_rgb(p) for p in seq.image_paths]
     for step in (1, 3):
-        errors, moved = [], []
+        errors, still, moved = [], [], []
         for i in range(0, N - step, 2):
             j = i + step
             flow, valid = gt_flow(depth[i], seq.poses[i], seq.poses[j], K, depth[j])
             assert valid.mean() > 0.4  # sky, occlusions and, in turns of up to 4 deg a frame, pixels leaving the view
             errors.append(float(_warp_errors(images[i], images[j], flow, valid).mean()))
+            still.append(float(_warp_errors(images[i], images[j], np.zeros_like(flow), valid).mean()))
             moved.append(np.abs(flow[:, valid]).mean())
-        assert np.mean(errors) < 4.0, (step, errors)
+        # The two frames' sensor noise alone (sigma about 2.5 grey levels) differs by 2 sigma / sqrt(pi) * sqrt(2)
+        # = 4 on average (measured: 4.7 at step 1, 5.8 at step 3; 15.9 and 20.1 without the flow).
+        assert np.mean(errors) < 6.5 and np.mean(still) > 2.5 * np.mean(errors), (step, errors, still)
     assert np.mean(moved) > 0.5
     flow, valid = sequence_gt_flow(tiny, "05", 2, 5)
     reference, ref_valid = gt_flow(depth[2], seq.poses[2], seq.poses[5], K, depth[5])

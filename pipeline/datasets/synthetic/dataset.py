@@ -2,15 +2,17 @@
 
 Per sequence ``NN`` under `root`::
 
-    sequences/NN/image_2/000000.png ...   colour left camera, RGB PNG (the rendered camera)
+    sequences/NN/<camera>/000000.png ...  the rendered camera: image_0 grey left (KITTI's reference
+                                          camera, the default), or image_2 colour left; 8-bit PNG
     sequences/NN/times.txt                 k / 10 s
-    sequences/NN/calib.txt                 P0..P3; P2 = [K | 0] is the rendered camera
+    sequences/NN/calib.txt                 P0..P3; the rendered camera's is [K | 0]
     sequences/NN/gt_depth.h5               see groundtruth.py
-    poses/NN.txt                           camera-to-world of image_2, pose 0 = identity
+    poses/NN.txt                           camera-to-world of the rendered camera, pose 0 = identity
 
-The poses are those of the image_2 camera itself (KITTI's are of image_0, 6 cm to its right), so
-GT flow from depth + poses is exact for the images. P0, P1, P3 carry KITTI's stereo offsets relative
-to it (cam0 0.06 m right, cam1 0.60 m, cam3 0.54 m). Same arguments -> byte-identical files.
+The poses are those of the rendered camera itself (KITTI's are of image_0), so GT flow from depth +
+poses is exact for the images. The other P rows carry KITTI's stereo offsets relative to it (cam1 0.54
+m right of cam0, cam2 0.06 m left, cam3 0.48 m right). The frames come through the sequence's camera
+(sensor.py: auto-exposure, clipping, noise). Same arguments -> byte-identical files.
 """
 
 from __future__ import annotations
@@ -24,31 +26,41 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.datasets.kitti import FPS, write_calib, write_poses, write_times
+from pipeline.datasets.kitti import CAMERAS, FPS, write_calib, write_poses, write_times
 from pipeline.datasets.synthetic.groundtruth import DEPTH_FILE
 from pipeline.datasets.synthetic.motion import Trajectory, generate_trajectory
-from pipeline.datasets.synthetic.render import camera_matrix, render_frame
+from pipeline.datasets.synthetic.render import camera_matrix, render_linear
 from pipeline.datasets.synthetic.scene import build_scene
+from pipeline.datasets.synthetic.sensor import AutoExposure, capture
+from pipeline.errors import InputError
 from pipeline.geometry import invert
 from pipeline.io import atomic_path, map_per_process
 
 DEFAULT_SEQUENCES = tuple(f"{i:02d}" for i in range(11))
 PNG_COMPRESSION = 1
 DEPTH_GZIP = 4
-# x position (m) of KITTI's cameras relative to image_2, the rendered camera.
-CAMERA_X = {"P0": 0.06, "P1": 0.60, "P2": 0.0, "P3": 0.54}
+# x position (m) of KITTI's cameras relative to image_0.
+CAMERA_X = {"P0": 0.0, "P1": 0.54, "P2": -0.06, "P3": 0.48}
+DEFAULT_CAMERA = "image_0"
 
 
-def calibration(width: int, height: int) -> dict[str, np.ndarray]:
-    """KITTI-style projection matrices P0..P3 (3, 4) at (width, height); P2 = [K | 0]."""
+def calibration(width: int, height: int, camera: str = DEFAULT_CAMERA) -> dict[str, np.ndarray]:
+    """KITTI-style projection matrices P0..P3 (3, 4) at (width, height); the rendered camera's is [K | 0]."""
     K = camera_matrix(width, height)
+    origin = CAMERA_X[_projection(camera)]
     out = {}
     for name, x in CAMERA_X.items():
         P = np.zeros((3, 4))
         P[:, :3] = K
-        P[0, 3] = -K[0, 0] * x
+        P[0, 3] = -K[0, 0] * (x - origin)
         out[name] = P
     return out
+
+
+def _projection(camera: str) -> str:
+    if camera not in CAMERAS:
+        raise InputError(f"unknown camera {camera!r}: one of {', '.join(CAMERAS)}")
+    return CAMERAS[camera][0]
 
 
 def sequence_rng(seed: int, name: str) -> np.random.Generator:
@@ -66,7 +78,7 @@ def sequence_trajectory(name: str, frames: int = 240, seed: int = 0) -> Trajecto
 
 
 def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, height: int = 188, seed: int = 0,
-                    supersample: int = 2, progress: bool = False) -> None:
+                    supersample: int = 2, progress: bool = False, camera: str = DEFAULT_CAMERA) -> None:
     """Render sequence `name` into `root` (layout above); its folder and pose file are written atomically."""
     import cv2
     import h5py
@@ -78,10 +90,12 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
     rng = sequence_rng(seed, name)
     trajectory = generate_trajectory(frames, rng, style=_style(name), fps=FPS)
     scene = build_scene(trajectory, rng)  # the same generator, continued: world follows the path
-    calib = calibration(width, height)
-    K = calib["P2"][:, :3]
+    calib = calibration(width, height, camera)
+    K = calib[_projection(camera)][:, :3]
+    grey = not CAMERAS[camera][1]
+    exposure = AutoExposure(scene.sensor)
     with atomic_path(root / "sequences" / name) as folder:
-        (folder / "image_2").mkdir(parents=True)
+        (folder / camera).mkdir(parents=True)
         with h5py.File(folder / DEPTH_FILE, "w") as h5:
             depth = h5.create_dataset("depth", (frames, height, width), np.float16, chunks=(1, height, width),
                                       compression="gzip", compression_opts=DEPTH_GZIP, shuffle=True,
@@ -89,12 +103,12 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
             depth.attrs["units"] = "m, z-depth of the pixel centre; inf = sky"
             depth.attrs["K"] = K
             for k, pose in enumerate(trajectory.poses):
-                image, depth_k = render_frame(scene, pose, K, width, height, supersample)
-                depth[k] = depth_k
-                ok = cv2.imwrite(str(folder / "image_2" / f"{k:06d}.png"), image[..., ::-1],
+                linear, depth[k] = render_linear(scene, pose, K, width, height, supersample)
+                image = capture(linear, scene.sensor, exposure(linear), grey, frame=k)
+                ok = cv2.imwrite(str(folder / camera / f"{k:06d}.png"), image if grey else image[..., ::-1],
                                  [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
                 if not ok:
-                    raise OSError(f"{folder / 'image_2'}: cannot write frame {k}")
+                    raise OSError(f"{folder / camera}: cannot write frame {k}")
         write_times(folder / "times.txt", np.arange(frames) / FPS)
         write_calib(folder / "calib.txt", calib)
     # KITTI's convention: the file's poses are in the first camera's frame (pose 0 = identity); the
@@ -108,7 +122,7 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
 
 def render_dataset(root: Path, sequences: Sequence[str] = DEFAULT_SEQUENCES, frames: int | Mapping[str, int] = 240,
                    width: int = 620, height: int = 188, seed: int = 0, workers: int = 1, progress: bool = True,
-                   supersample: int = 2) -> None:
+                   supersample: int = 2, camera: str = DEFAULT_CAMERA) -> None:
     """Render all `sequences` into `root`, replacing it atomically (built in a temporary folder).
 
     frames: per sequence ({name: frames}) or one count for all. workers > 1 renders sequences in
@@ -120,7 +134,7 @@ def render_dataset(root: Path, sequences: Sequence[str] = DEFAULT_SEQUENCES, fra
     with atomic_path(Path(root)) as tmp:
         tmp.mkdir(parents=True)
         job = partial(_render_into, tmp, width=width, height=height, seed=seed, supersample=supersample,
-                      progress=progress)
+                      progress=progress, camera=camera)
         map_per_process(job, [(name, counts[name]) for name in order], workers)
 
 

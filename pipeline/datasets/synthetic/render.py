@@ -5,7 +5,8 @@ each box and cylinder over its projected screen rectangle (near-plane clipped), 
 hit: that depth is the ground truth, so the GT flow from depth + poses is the pinhole projection of
 every pixel centre. Pixels on a silhouette (a neighbour sees another surface) are supersampled
 ss x ss; the shading pass looks up mip-mapped textures with an anisotropic footprint (up to
-MAX_ANISO taps), applies a static directional light and haze, and averages the subsamples of edge
+MAX_ANISO taps), applies a static directional light with cast shadows (shadows.py) and haze, and
+averages the subsamples of edge
 pixels (textures are prefiltered, so interior pixels need one sample).
 
 Rays are `d = R @ ((u - cx) / fx, (v - cy) / fy, 1)`: the ray parameter of a hit is its z-depth.
@@ -18,23 +19,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from pipeline.datasets.synthetic import textures as tx
+from pipeline.datasets.synthetic.primitives import NEAR, fast, hit, object_corners
 from pipeline.datasets.synthetic.scene import GRID_CELL, GRID_REACH, Scene
+from pipeline.datasets.synthetic.sensor import capture, metered_gain
+from pipeline.datasets.synthetic.shadows import SHADOW_SIZE, shadow_map, sun_frame, sunlit
 
 SKY, GROUND = -2, -1
-NEAR = 0.05  # m, near clipping distance (z)
 FAR_GROUND = 1000.0  # m, the road plane beyond this is drawn as sky (depth inf)
 MAX_ANISO = 2
-# No NRT: the kernels allocate nothing, and without reference counting every helper call is cheap
-# (array arguments otherwise cost atomic increments per call, which dominated the shading time).
-_fast = njit(cache=True, error_model="numpy", _nrt=False)
 PAINT = 0.82  # albedo of lane markings
 PLAZA_D = GRID_REACH - 2.0  # |d| beyond which the ground is plaza instead of sidewalk
 
 
-@_fast
+@fast
 def _ray(R, fx, fy, cx, cy, u, v):
     xc = (u - cx) / fx
     yc = (v - cy) / fy
@@ -43,7 +42,7 @@ def _ray(R, fx, fy, cx, cy, u, v):
             R[2, 0] * xc + R[2, 1] * yc + R[2, 2])
 
 
-@_fast
+@fast
 def _screen_rect(corners, cam, R, o, fx, fy, cx, cy, width, height):
     """Pixel rectangle (x0, x1, y0, y1) covering 8 box corners (8, 3), clipped at z = NEAR; x1 < x0 if none.
 
@@ -86,89 +85,7 @@ def _screen_rect(corners, cam, R, o, fx, fy, cx, cy, width, height):
     return x0, x1, y0, y1
 
 
-@_fast
-def _box_corners(corners, cx_, cy_, cz_, c, s, hx, hy, hz):
-    """Fill corners (8, 3) of a box; corner i takes +h along x, y, z where bits 0, 1, 2 of i are set."""
-    for i in range(8):
-        lx = hx if i & 1 else -hx
-        ly = hy if i & 2 else -hy
-        lz = hz if i & 4 else -hz
-        corners[i, 0] = cx_ + c * lx + s * lz
-        corners[i, 1] = cy_ + ly
-        corners[i, 2] = cz_ - s * lx + c * lz
-
-
-@_fast
-def _ray_box(ox, oy, oz, dx, dy, dz, boxes, i):
-    """Entry depth and face (axis * 2 + (1 if the normal is +axis)) of a ray and box i, inf if missed."""
-    c, s = boxes[i, 3], boxes[i, 4]
-    rx, ry, rz = ox - boxes[i, 0], oy - boxes[i, 1], oz - boxes[i, 2]
-    lo = (c * rx - s * rz, ry, s * rx + c * rz)
-    ld = (c * dx - s * dz, dy, s * dx + c * dz)
-    half = (boxes[i, 5], boxes[i, 6], boxes[i, 7])
-    t_near, t_far, face = -np.inf, np.inf, -1
-    for k in range(3):
-        if abs(ld[k]) < 1e-12:
-            if abs(lo[k]) > half[k]:
-                return np.inf, -1
-            continue
-        t0 = (-half[k] - lo[k]) / ld[k]
-        t1 = (half[k] - lo[k]) / ld[k]
-        f = 2 * k
-        if t0 > t1:
-            t0, t1 = t1, t0
-            f = 2 * k + 1
-        if t0 > t_near:
-            t_near, face = t0, f
-        t_far = min(t_far, t1)
-    if t_near <= NEAR or t_near > t_far:
-        return np.inf, -1
-    return t_near, face
-
-
-@_fast
-def _ray_cylinder(ox, oy, oz, dx, dy, dz, cylinders, i):
-    """Depth of a ray's entry into the side of vertical cylinder i, inf if missed."""
-    px, pz = ox - cylinders[i, 0], oz - cylinders[i, 1]
-    a = dx * dx + dz * dz
-    b = 2.0 * (px * dx + pz * dz)
-    cc = px * px + pz * pz - cylinders[i, 2] ** 2
-    disc = b * b - 4.0 * a * cc
-    if a < 1e-12 or disc < 0.0:
-        return np.inf
-    t = (-b - math.sqrt(disc)) / (2.0 * a)
-    if t <= NEAR:
-        return np.inf
-    y = oy + t * dy
-    if y < cylinders[i, 3] or y > cylinders[i, 4]:
-        return np.inf
-    return t
-
-
-@_fast
-def _object_corners(corners, i, boxes, cylinders):
-    """Fill corners (8, 3) of object i's bounding box (boxes first, then cylinders)."""
-    nb = boxes.shape[0]
-    if i < nb:
-        _box_corners(corners, boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3], boxes[i, 4], boxes[i, 5],
-                     boxes[i, 6], boxes[i, 7])
-    else:
-        k = i - nb
-        r, top, bottom = cylinders[k, 2], cylinders[k, 3], cylinders[k, 4]
-        _box_corners(corners, cylinders[k, 0], 0.5 * (top + bottom), cylinders[k, 1], 1.0, 0.0, r,
-                     0.5 * (bottom - top), r)
-
-
-@_fast
-def _hit(i, ox, oy, oz, dx, dy, dz, boxes, cylinders):
-    """(depth, face) of the ray's hit with object i, (inf, -1) if missed."""
-    nb = boxes.shape[0]
-    if i < nb:
-        return _ray_box(ox, oy, oz, dx, dy, dz, boxes, i)
-    return _ray_cylinder(ox, oy, oz, dx, dy, dz, cylinders, i - nb), 0
-
-
-@_fast
+@fast
 def _ground_hit(o, dx, dy, dz, ground_y):
     """(depth, id) of the ray against the road plane: GROUND within FAR_GROUND, else (inf, SKY)."""
     if dy > 1e-12:
@@ -178,8 +95,8 @@ def _ground_hit(o, dx, dy, dz, ground_y):
     return np.inf, SKY
 
 
-@_fast
-def trace(R, o, fx, fy, cx, cy, width, height, boxes, cylinders, ground_y, t_buf, id_buf, face_buf, rects,
+@fast
+def trace(R, o, fx, fy, cx, cy, width, height, boxes, cylinders, spheres, ground_y, t_buf, id_buf, face_buf, rects,
           scratch):
     """Geometry pass through the pixel centres: nearest hit depth, object id and box face per pixel.
 
@@ -193,19 +110,19 @@ def trace(R, o, fx, fy, cx, cy, width, height, boxes, cylinders, ground_y, t_buf
             t_buf[b, a], id_buf[b, a] = _ground_hit(o, dx, dy, dz, ground_y)
             face_buf[b, a] = 0
     for i in range(rects.shape[0]):
-        _object_corners(scratch[0], i, boxes, cylinders)
+        object_corners(scratch[0], i, boxes, cylinders, spheres)
         x0, x1, y0, y1 = _screen_rect(scratch[0], scratch[1], R, o, fx, fy, cx, cy, width, height)
         rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3] = x0, x1, y0, y1
         for b in range(y0, y1 + 1):
             for a in range(x0, x1 + 1):
                 dx, dy, dz = _ray(R, fx, fy, cx, cy, float(a), float(b))
-                t, face = _hit(i, o[0], o[1], o[2], dx, dy, dz, boxes, cylinders)
+                t, face = hit(i, o[0], o[1], o[2], dx, dy, dz, boxes, cylinders, spheres)
                 if t < t_buf[b, a]:
                     t_buf[b, a], id_buf[b, a], face_buf[b, a] = t, i, face
 
 
-@_fast
-def trace_edges(R, o, fx, fy, cx, cy, ss, width, height, boxes, cylinders, ground_y, id_px, face_px, rects,
+@fast
+def trace_edges(R, o, fx, fy, cx, cy, ss, width, height, boxes, cylinders, spheres, ground_y, id_px, face_px, rects,
                 edge, t_sub, id_sub, face_sub, candidates):
     """Supersample the pixels on a silhouette: those whose 8-neighbourhood sees another surface.
 
@@ -241,13 +158,13 @@ def trace_edges(R, o, fx, fy, cx, cy, ss, width, height, boxes, cylinders, groun
                     t_best, id_best = _ground_hit(o, dx, dy, dz, ground_y)
                     face_best = 0
                     for c in range(count):
-                        t, f = _hit(candidates[c], o[0], o[1], o[2], dx, dy, dz, boxes, cylinders)
+                        t, f = hit(candidates[c], o[0], o[1], o[2], dx, dy, dz, boxes, cylinders, spheres)
                         if t < t_best:
                             t_best, id_best, face_best = t, candidates[c], f
                     t_sub[b, a], id_sub[b, a], face_sub[b, a] = t_best, id_best, face_best
 
 
-@_fast
+@fast
 def _bilinear(data, base, size, x, y):
     """Wrapped bilinear lookup in one mip level; (x, y) in that level's texels. Returns (r, g, b)."""
     xs, ys = x - 0.5, y - 0.5
@@ -264,7 +181,7 @@ def _bilinear(data, base, size, x, y):
             data[i00 + 2] * w00 + data[i01 + 2] * w01 + data[i10 + 2] * w10 + data[i11 + 2] * w11)
 
 
-@_fast
+@fast
 def _trilinear(data, offsets, material, level, x, y):
     """Mip-mapped lookup at fractional `level`; (x, y) in level-0 texels."""
     level = min(max(level, 0.0), offsets.shape[1] - 1.0)
@@ -278,7 +195,7 @@ def _trilinear(data, offsets, material, level, x, y):
     return r, g, b
 
 
-@_fast
+@fast
 def _sample(data, offsets, material, x, y, ax, ay, minor, major):
     """Anisotropic lookup: footprint `minor` x `major` texels, major axis along unit (ax, ay)."""
     n = 1
@@ -294,14 +211,14 @@ def _sample(data, offsets, material, x, y, ax, ay, minor, major):
     return r / n, g / n, b / n
 
 
-@_fast
+@fast
 def _interval(x, width, lo, hi):
     """Fraction of the box [x - width/2, x + width/2] inside [lo, hi]."""
     h = 0.5 * max(width, 1e-6)
     return max(min(x + h, hi) - max(x - h, lo), 0.0) / (2 * h)
 
 
-@_fast
+@fast
 def _dashes(s, width, dash, gap, phase):
     """Fraction of [s - width/2, s + width/2] on dashes of length `dash` repeating every dash + gap."""
     if dash <= 0.0:
@@ -310,7 +227,7 @@ def _dashes(s, width, dash, gap, phase):
     return (_dash_length(s + h + phase, dash, gap) - _dash_length(s - h + phase, dash, gap)) / (2 * h)
 
 
-@_fast
+@fast
 def _dash_length(x, dash, gap):
     """Total dash length in [0, x] of a pattern starting with a dash at 0 (negative below 0)."""
     period = dash + gap
@@ -318,7 +235,7 @@ def _dash_length(x, dash, gap):
     return cycles * dash + min(x - cycles * period, dash)
 
 
-@_fast
+@fast
 def _segment_dist2(x, z, path, i):
     """Squared distance of (x, z) to path segment i -> i + 1 and the projection's fraction along it."""
     ax, az = path[i, 0], path[i, 1]
@@ -327,7 +244,7 @@ def _segment_dist2(x, z, path, i):
     return (x - ax - w * ex) ** 2 + (z - az - w * ez) ** 2, w
 
 
-@_fast
+@fast
 def _road_coords(x, z, path, arclength, grid, grid_origin):
     """(s, d, tangent x, tangent z, found): arclength and signed lateral offset of ground point (x, z).
 
@@ -352,7 +269,7 @@ def _road_coords(x, z, path, arclength, grid, grid_origin):
     return arclength[i] + w * length, d, ex / length, ez / length, True
 
 
-@_fast
+@fast
 def _mix(col, weight, material, data, offsets, u, v, hx, hz, minor_t, major_t):
     """col + weight * texture(material): skips the lookup when the weight is zero."""
     if weight <= 0.0:
@@ -361,7 +278,7 @@ def _mix(col, weight, material, data, offsets, u, v, hx, hz, minor_t, major_t):
     return col[0] + weight * r, col[1] + weight * g, col[2] + weight * b
 
 
-@_fast
+@fast
 def _ground(data, offsets, x, z, hx, hz, minor, major, road, markings, path, arclength, grid, grid_origin):
     """Albedo of the road plane at (x, z); (hx, hz) unit horizontal ray direction, footprints in metres."""
     minor_t, major_t = minor / tx.TEXEL, major / tx.TEXEL
@@ -393,7 +310,7 @@ def _ground(data, offsets, x, z, hx, hz, minor, major, road, markings, path, arc
     return r, g, b
 
 
-@_fast
+@fast
 def _sky(dx, dy, dz, light):
     """Sky colour by direction (at infinity): a smooth horizon-to-zenith gradient, as a bright KITTI sky."""
     g = math.sqrt(max(-dy / math.sqrt(dx * dx + dy * dy + dz * dz), 0.0))
@@ -401,12 +318,13 @@ def _sky(dx, dy, dz, light):
             light[7] + g * (light[10] - light[7]))
 
 
-@_fast
-def _shade_ray(R, o, fx, fy, cx, cy, u, v, t, ident, face, pixel, boxes, cylinders, road, markings,
-               path, arclength, grid, grid_origin, light, data, offsets):
+@fast
+def _shade_ray(R, o, fx, fy, cx, cy, u, v, t, ident, face, pixel, boxes, cylinders, spheres, road, markings,
+               path, arclength, grid, grid_origin, light, data, offsets, sun, shadow):
     """Colour (r, g, b) of the ray through native pixel coordinates (u, v) with hit (t, ident, face).
 
-    pixel: the ray's angular footprint (radians), which sets the texture prefilter.
+    pixel: the ray's angular footprint (radians), which sets the texture prefilter; sun, shadow: the
+    shadow map's frame and texels (shadows.py).
     """
     dx, dy, dz = _ray(R, fx, fy, cx, cy, u, v)
     if ident == SKY:
@@ -446,7 +364,7 @@ def _shade_ray(R, o, fx, fy, cx, cy, u, v, t, ident, face, pixel, boxes, cylinde
         lnx = sign if axis == 0 else 0.0
         lnz = sign if axis == 2 else 0.0
         nx, ny, nz = c * lnx + s * lnz, sign if axis == 1 else 0.0, -s * lnx + c * lnz
-    else:
+    elif ident < nb + cylinders.shape[0]:
         cyl = cylinders[ident - nb]
         radius = cyl[2]
         nx, ny, nz = (px - cyl[0]) / radius, 0.0, (pz - cyl[1]) / radius
@@ -454,15 +372,28 @@ def _shade_ray(R, o, fx, fy, cx, cy, u, v, t, ident, face, pixel, boxes, cylinde
         r, g, b = _sample(data, offsets, int(cyl[5]), math.atan2(nz, nx) * radius / tx.TEXEL,
                           -(ground_y - py) / tx.TEXEL, 1.0, 0.0, minor_t, minor_t / max(cos_t, 0.02))
         r, g, b = r * cyl[6], g * cyl[7], b * cyl[8]
-    lit = light[3] + light[4] * max(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
+    else:
+        sph = spheres[ident - nb - cylinders.shape[0]]
+        radius = sph[3]
+        nx, ny, nz = (px - sph[0]) / radius, (py - sph[1]) / radius, (pz - sph[2]) / radius
+        cos_t = abs(dx * nx + dy * ny + dz * nz) / norm
+        horizontal = math.sqrt(nx * nx + nz * nz)
+        r, g, b = _sample(data, offsets, int(sph[4]), math.atan2(nz, nx) * radius / tx.TEXEL,
+                          math.atan2(ny, horizontal) * radius / tx.TEXEL, 1.0, 0.0, minor_t, minor_t / max(cos_t, 0.02))
+        r, g, b = r * sph[5], g * sph[6], b * sph[7]
+    facing = nx * light[0] + ny * light[1] + nz * light[2]
+    lit = light[3]
+    if facing > 0.0:
+        lit += light[4] * facing * sunlit(sun, shadow, px, py, pz)
     fog = math.exp(-dist / light[11])
     return (r * lit * fog + light[5] * (1 - fog), g * lit * fog + light[6] * (1 - fog),
             b * lit * fog + light[7] * (1 - fog))
 
 
-@_fast
+@fast
 def shade(R, o, fx, fy, cx, cy, ss, width, height, t_px, id_px, face_px, edge, t_sub, id_sub, face_sub, boxes,
-          cylinders, road, markings, path, arclength, grid, grid_origin, light, data, offsets, out):
+          cylinders, spheres, road, markings, path, arclength, grid, grid_origin, light, data, offsets, sun, shadow,
+          out):
     """Shading pass into (height, width, 3) float64 `out`, multisample style.
 
     A pixel inside one surface is shaded once at its centre, prefiltered over the whole pixel; an
@@ -473,16 +404,16 @@ def shade(R, o, fx, fy, cx, cy, ss, width, height, t_px, id_px, face_px, edge, t
             ident, face = id_px[j, i], face_px[j, i]
             if not edge[j, i]:
                 r, g, bl = _shade_ray(R, o, fx, fy, cx, cy, float(i), float(j), t_px[j, i], ident, face,
-                                      1.0 / fx, boxes, cylinders, road, markings, path, arclength, grid,
-                                      grid_origin, light, data, offsets)
+                                      1.0 / fx, boxes, cylinders, spheres, road, markings, path, arclength, grid,
+                                      grid_origin, light, data, offsets, sun, shadow)
             else:
                 r, g, bl = 0.0, 0.0, 0.0
                 for b in range(j * ss, (j + 1) * ss):
                     for a in range(i * ss, (i + 1) * ss):
                         sr, sg, sb = _shade_ray(R, o, fx, fy, cx, cy, (a + 0.5) / ss - 0.5, (b + 0.5) / ss - 0.5,
                                                 t_sub[b, a], id_sub[b, a], face_sub[b, a], 1.0 / (fx * ss),
-                                                boxes, cylinders, road, markings, path, arclength, grid,
-                                                grid_origin, light, data, offsets)
+                                                boxes, cylinders, spheres, road, markings, path, arclength, grid,
+                                                grid_origin, light, data, offsets, sun, shadow)
                         r, g, bl = r + sr, g + sg, bl + sb
                 n = ss * ss
                 r, g, bl = r / n, g / n, bl / n
@@ -495,36 +426,41 @@ def camera_matrix(width: int, height: int) -> np.ndarray:
     return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
-def tone_map(linear: np.ndarray, exposure: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float albedo-times-light -> uint8 RGB with the sequence's gain, contrast and gamma."""
-    gain, contrast, gamma = exposure
-    c = np.clip(gain * linear, 0.0, 1.0) ** gamma
-    c = (c - 0.5) * contrast + 0.5
-    return np.clip(np.round(c * 255.0), 0, 255).astype(np.uint8)
+def render_linear(scene: Scene, pose: np.ndarray, K: np.ndarray, width: int, height: int,
+                  supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Render one view: (radiance (height, width, 3) float64, depth (height, width) float32 z in m, inf = sky).
 
-
-def render_frame(scene: Scene, pose: np.ndarray, K: np.ndarray, width: int, height: int,
-                 supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Render one view: (rgb (height, width, 3) uint8, depth (height, width) float32 z in m, inf = sky).
-
-    pose: (4, 4) camera-to-world; K: (3, 3) intrinsics at (width, height).
+    pose: (4, 4) camera-to-world; K: (3, 3) intrinsics at (width, height). The camera (sensor.py)
+    turns the radiance into an image.
     """
     R = np.ascontiguousarray(pose[:3, :3], dtype=np.float64)
     o = np.ascontiguousarray(pose[:3, 3], dtype=np.float64)
     fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     ss = int(supersample)
     camera = (R, o, fx, fy, cx, cy)
-    objects = (scene.boxes, scene.cylinders, scene.road[3])
+    objects = (scene.boxes, scene.cylinders, scene.spheres, scene.road[3])
     centre = (np.empty((height, width)), np.empty((height, width), np.int32), np.empty((height, width), np.int8))
-    rects = np.empty((len(scene.boxes) + len(scene.cylinders), 4), np.int64)
+    rects = np.empty((len(scene.boxes) + len(scene.cylinders) + len(scene.spheres), 4), np.int64)
     trace(*camera, width, height, *objects, *centre, rects, np.empty((2, 8, 3)))
     edge = np.empty((height, width), np.bool_)
     sub = (np.empty((height * ss, width * ss)), np.empty((height * ss, width * ss), np.int32),
            np.empty((height * ss, width * ss), np.int8))
     trace_edges(*camera, ss, width, height, *objects, centre[1], centre[2], rects, edge, *sub,
                 np.empty(len(rects), np.int64))
+    sun = sun_frame(scene.light[:3], o, R[:, 2])
+    shadow = np.empty((SHADOW_SIZE, SHADOW_SIZE))
+    shadow_map(sun, scene.boxes, scene.cylinders, scene.spheres, shadow, np.empty((8, 3)))
     linear = np.empty((height, width, 3))
-    shade(*camera, ss, width, height, *centre, edge, *sub, scene.boxes, scene.cylinders, scene.road, scene.markings,
+    shade(*camera, ss, width, height, *centre, edge, *sub, scene.boxes, scene.cylinders, scene.spheres, scene.road,
+          scene.markings,
           scene.path, scene.arclength, scene.grid, scene.grid_origin, scene.light, scene.atlas.data,
-          scene.atlas.offsets, linear)
-    return tone_map(linear, scene.exposure), centre[0].astype(np.float32)
+          scene.atlas.offsets, sun, shadow, linear)
+    return linear, centre[0].astype(np.float32)
+
+
+def render_frame(scene: Scene, pose: np.ndarray, K: np.ndarray, width: int, height: int, supersample: int = 2,
+                 grey: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """One noiseless still, exposed by its own metering: (image (height, width, 3) RGB or (height, width)
+    grey uint8, depth as render_linear). A drive's frames come from render_sequence (auto-exposure, noise)."""
+    linear, depth = render_linear(scene, pose, K, width, height, supersample)
+    return capture(linear, scene.sensor, metered_gain(linear, scene.sensor), grey, None), depth

@@ -2,14 +2,15 @@
 
 Road (lanes, markings, parking strip, curbs) on the plane y = CAMERA_HEIGHT, sidewalks, building
 boxes at 3..25 m from the path with gaps, low walls, a second row of tall buildings at 35..80 m seen
-through the gaps, parked cars (three boxes each) and poles (cylinders). Every object is checked
+through the gaps, parked cars (three boxes each), poles (cylinders) and street trees (a trunk and a spherical crown). Every object is checked
 against the whole path so that the car never drives through it. The appearance (palette,
-textures, light, exposure) is drawn per sequence.
+textures, light, camera sensor) is drawn per sequence.
 
 Primitive tables (float64, one row per object), the renderer's input:
     boxes (B, 14): cx, cy, cz, cos(yaw), sin(yaw), hx, hy, hz, material, r, g, b, u0, v0
         (local frame: x lateral, y down, z along the road; world = c + Ry(yaw) local)
     cylinders (C, 9): x, z, radius, y_top, y_bottom, material, r, g, b
+    spheres (S, 8): x, y, z (centre), radius, material, r, g, b
     markings (K, 5): lateral centre d, half width, dash length (0 = solid), gap, phase
 """
 
@@ -23,11 +24,13 @@ from numba import njit
 
 from pipeline.datasets.synthetic import textures as tx
 from pipeline.datasets.synthetic.motion import CAMERA_HEIGHT, Trajectory
+from pipeline.datasets.synthetic.sensor import Sensor, draw_sensor
 
 PATH_STEP = 0.5  # m between path samples
 BACK, AHEAD = 80.0, 260.0  # m of world before the first and after the last pose
 GRID_CELL = 1.0  # m, nearest-path-sample lookup grid
 GRID_REACH = 16.0  # m from the path where the ground lookup knows the road
+SKY_RADIANCE = 1.6  # the sky's brightness against a white surface facing the sun
 
 
 @dataclass(frozen=True)
@@ -43,8 +46,9 @@ class Scene:
     markings: np.ndarray  # (K, 5)
     boxes: np.ndarray  # (B, 14)
     cylinders: np.ndarray  # (C, 9)
+    spheres: np.ndarray  # (S, 8)
     light: np.ndarray  # (12,) sun direction (3), ambient, diffuse, sky horizon rgb, sky zenith rgb, fog m
-    exposure: np.ndarray  # (3,) gain, contrast, gamma applied to the linear image
+    sensor: Sensor  # the camera's exposure, tone curve and noise (sensor.py)
     atlas: tx.TextureAtlas
 
 
@@ -121,12 +125,13 @@ def _stamp_nearest(points, lo, cell, reach, grid, best):
 
 
 class _Layout:
-    """Collects boxes and cylinders, rejecting any that come closer to the path than allowed."""
+    """Collects boxes, cylinders and spheres, rejecting any that come closer to the path than allowed."""
 
     def __init__(self, points: np.ndarray, tangent: np.ndarray):
         self.points, self.tangent = points, tangent
         self.boxes: list[list[float]] = []
         self.cylinders: list[list[float]] = []
+        self.spheres: list[list[float]] = []
 
     def frame(self, index: int) -> tuple[np.ndarray, np.ndarray, float]:
         """Position, right vector and yaw of path sample `index`."""
@@ -157,6 +162,10 @@ class _Layout:
         self.cylinders.append([centre[0], centre[1], radius, CAMERA_HEIGHT - height, CAMERA_HEIGHT,
                                material, *tint])
         return True
+
+    def add_sphere(self, centre: np.ndarray, height: float, radius: float, material: int, tint: tuple) -> None:
+        """A sphere whose centre stands `height` above the road at ground point `centre` (x, z)."""
+        self.spheres.append([centre[0], CAMERA_HEIGHT - height, centre[1], radius, material, *tint])
 
 
 def _buildings(rng, lay: _Layout, side: float, edge: float, arclength: np.ndarray,
@@ -228,8 +237,25 @@ def _poles(rng, lay: _Layout, side: float, lateral: float, arclength: np.ndarray
         s += spacing * rng.uniform(0.7, 1.3)
 
 
+def _trees(rng, lay: _Layout, side: float, lateral: float, arclength: np.ndarray) -> None:
+    """Street trees on the sidewalk at |d| = lateral: a trunk and a crown whose lowest leaves hang 2.6-4 m
+    above the road (the car passes beneath any that reach over it)."""
+    s = arclength[0] + rng.uniform(0.0, 10.0)
+    spacing = rng.uniform(7.0, 16.0)
+    while s < arclength[-1]:
+        index = min(int(np.searchsorted(arclength, s)), len(arclength) - 1)
+        point, right, _ = lay.frame(index)
+        foot = point + right * side * (lateral + rng.uniform(-0.3, 0.3))
+        crown = rng.uniform(1.6, 3.4)
+        height = crown + rng.uniform(2.6, 4.0)
+        tint = tuple(rng.uniform(0.8, 1.2, 3))
+        if lay.add_cylinder(foot, rng.uniform(0.12, 0.25), height, tx.BARK, (1.0, 1.0, 1.0), lateral - 0.6):
+            lay.add_sphere(foot, height, crown, tx.FOLIAGE, tint)
+        s += spacing * rng.uniform(0.6, 1.4)
+
+
 def build_scene(trajectory: Trajectory, rng: np.random.Generator) -> Scene:
-    """Lay out road, buildings, walls, parked cars and poles along `trajectory`, and draw its look."""
+    """Lay out road, buildings, walls, parked cars, poles and trees along `trajectory`, and draw its look."""
     points, tangent, arclength = resample_path(trajectory.path_xz)
     lane = rng.uniform(3.0, 3.7)
     lanes_left = int(rng.integers(1, 3))
@@ -259,18 +285,27 @@ def build_scene(trajectory: Trajectory, rng: np.random.Generator) -> Scene:
     for side, edge in ((1.0, d_right), (-1.0, -d_left)):
         if rng.random() < 0.85:
             _poles(rng, lay, side, edge + curb + rng.uniform(0.4, 1.2), arclength, palette["pole"])
+    for side, edge in ((1.0, d_right), (-1.0, -d_left)):
+        if rng.random() < 0.6:
+            _trees(rng, lay, side, edge + curb + rng.uniform(1.2, 2.2), arclength)
     grid, origin = nearest_sample_grid(points)
     elevation = np.deg2rad(rng.uniform(25.0, 65.0))
     azimuth = rng.uniform(0, 2 * np.pi)
     sun = np.array([np.cos(elevation) * np.sin(azimuth), -np.sin(elevation), np.cos(elevation) * np.cos(azimuth)])
-    horizon = np.array(colorsys.hsv_to_rgb(rng.uniform(0.5, 0.65), rng.uniform(0.05, 0.25), rng.uniform(0.75, 0.95)))
-    zenith = np.array(colorsys.hsv_to_rgb(rng.uniform(0.55, 0.66), rng.uniform(0.3, 0.7), rng.uniform(0.55, 0.85)))
-    light = np.concatenate([sun, [rng.uniform(0.35, 0.6), rng.uniform(0.5, 0.8)], horizon, zenith,
-                            [rng.uniform(600.0, 2500.0)]])
-    exposure = np.array([rng.uniform(0.8, 1.3), rng.uniform(0.75, 1.3), rng.uniform(0.8, 1.2)])
+    # The sky is several times brighter than the street the camera exposes for: it clips, as KITTI's does.
+    horizon = SKY_RADIANCE * np.array(colorsys.hsv_to_rgb(rng.uniform(0.5, 0.65), rng.uniform(0.05, 0.25),
+                                                          rng.uniform(0.75, 0.95)))
+    zenith = SKY_RADIANCE * np.array(colorsys.hsv_to_rgb(rng.uniform(0.55, 0.66), rng.uniform(0.3, 0.7),
+                                                         rng.uniform(0.55, 0.85)))
+    # Sunny (KITTI's usual weather: the shade gets a quarter to a third of the light) or hazy.
+    ambient, sun_light = (rng.uniform(0.35, 0.5), rng.uniform(0.4, 0.6)) if rng.random() < 0.2 else \
+        (rng.uniform(0.2, 0.3), rng.uniform(0.75, 1.0))
+    light = np.concatenate([sun, [ambient, sun_light], horizon, zenith, [rng.uniform(600.0, 2500.0)]])
+    sensor = draw_sensor(rng)
     atlas = tx.make_atlas(rng, palette)
     boxes = np.asarray(lay.boxes, np.float64).reshape(-1, 14)
     cylinders = np.asarray(lay.cylinders, np.float64).reshape(-1, 9)
+    spheres = np.asarray(lay.spheres, np.float64).reshape(-1, 8)
     return Scene(path=points, tangent=tangent, arclength=arclength, grid=grid, grid_origin=origin,
                  road=np.array([d_left, d_right, curb, CAMERA_HEIGHT]), markings=np.asarray(markings, np.float64),
-                 boxes=boxes, cylinders=cylinders, light=light, exposure=exposure, atlas=atlas)
+                 boxes=boxes, cylinders=cylinders, spheres=spheres, light=light, sensor=sensor, atlas=atlas)

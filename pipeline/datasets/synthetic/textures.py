@@ -23,7 +23,8 @@ TEXEL = 0.02  # metres per level-0 texel for surface materials
 ASPHALT, SIDEWALK, PLAZA, CURB, WALL, PAINT, GLASS, TYRE, POLE = range(9)
 FACADE0 = 9
 N_FACADES = 4
-N_MATERIALS = FACADE0 + N_FACADES
+FOLIAGE, BARK = FACADE0 + N_FACADES, FACADE0 + N_FACADES + 1
+N_MATERIALS = BARK + 1
 
 
 @dataclass(frozen=True)
@@ -137,6 +138,14 @@ def _facade(rng: np.random.Generator, wall: tuple, glass: tuple) -> np.ndarray:
     return np.clip(out, 0.0, 1.0)
 
 
+def _foliage(rng: np.random.Generator, colour: tuple) -> np.ndarray:
+    """Leaf clusters: bright sunlit leaves around dark gaps, at the 5-20 cm scale of real crowns."""
+    clusters = periodic_noise(rng, TILE, 1.2, low=12) + 0.6 * periodic_noise(rng, TILE, 2.5, low=2)
+    leaves = 1.0 + 0.35 * periodic_noise(rng, TILE, 0.5, low=32)
+    grey = np.where(clusters > -0.3, leaves * (1.0 + 0.25 * clusters), 0.25)
+    return np.clip(_tint(grey, colour), 0.0, 1.0)
+
+
 def _mips(tile: np.ndarray) -> list[np.ndarray]:
     """Full mip chain of a periodic (S, S, 3) tile by 2x2 box averaging, down to 1x1."""
     levels = [tile.astype(np.float32)]
@@ -173,4 +182,6 @@ def make_atlas(rng: np.random.Generator, palette: dict) -> TextureAtlas:
     tiles[POLE] = _stains(rng, palette["pole"], 0.15)
     for k in range(N_FACADES):
         tiles[FACADE0 + k] = _facade(rng, palette["facades"][k], palette["glass"])
+    tiles[FOLIAGE] = _foliage(rng, random_colour(rng, rng.uniform(0.18, 0.3), (0.3, 0.6), (0.25, 0.45)))
+    tiles[BARK] = _stains(rng, random_colour(rng, 0.08, (0.2, 0.45), (0.2, 0.35)), 0.3)
     return pack(tiles)
