@@ -9,7 +9,7 @@ import pytest
 
 from pipeline.datasets.synthetic.motion import CAMERA_HEIGHT
 from pipeline.datasets.synthetic.sensor import METERED, AutoExposure, Sensor, capture, metered_gain
-from pipeline.datasets.synthetic.shadows import SHADOW_SIZE, shadow_map, sun_frame, sunlit
+from pipeline.datasets.synthetic.shadows import SHADOW_SIZE, shadow_map, sun_frame, sun_shadow, sunlit
 
 LINEAR = Sensor(key=0.3, adapt=0.25, gamma=1.0, black=0.0, read_noise=1.0, shot_noise=0.04, seed=7)
 
@@ -69,3 +69,24 @@ def test_a_box_casts_the_shadow_its_height_and_the_sun_give():
     assert sunlit(frame, shadow, 0.0, road - 2.0, 21.0) == 1.0  # the face turned to the sun
     assert sunlit(frame, shadow, 0.0, road - 2.0, 19.0) == 0.0  # the face turned away lies in its own shadow
     assert sunlit(frame, shadow, 0.0, road, 500.0) == 1.0  # beyond the map: lit
+
+
+def test_maps_built_for_other_cameras_agree_where_both_reach():
+    """The texel grid is fixed in the world: a map built a few metres back lights every point near the
+    camera as a fresh one does, which is what lets a drive reuse its map between refreshes."""
+    rng = np.random.default_rng(2)
+    boxes = np.zeros((12, 14))
+    boxes[:, 0], boxes[:, 2] = rng.uniform(-15, 15, 12), rng.uniform(5, 50, 12)
+    boxes[:, 3], boxes[:, 5:8] = 1.0, rng.uniform(0.5, 3.0, (12, 3))
+    boxes[:, 1] = CAMERA_HEIGHT - boxes[:, 6]
+    spheres = np.array([[2.0, CAMERA_HEIGHT - 5.0, 12.0, 2.0, 0, 1, 1, 1]])
+    poles = np.array([[-3.0, 8.0, 0.15, CAMERA_HEIGHT - 6.0, CAMERA_HEIGHT, 0, 1, 1, 1]])
+    sun = np.array([0.5, -0.6, 0.4]) / np.linalg.norm([0.5, -0.6, 0.4])
+    heading = np.array([0.1, 0.0, 1.0])
+    here = sun_shadow(sun, np.array([3.3, 0.0, 5.1]), heading, boxes, poles, spheres)
+    back = sun_shadow(sun, np.zeros(3), heading, boxes, poles, spheres)
+    assert back.serves(np.array([3.3, 0.0, 5.1]), heading) and not back.serves(np.array([0.0, 0.0, 9.0]), heading)
+    lit = [(sunlit(here.frame, here.texels, x, CAMERA_HEIGHT, z), sunlit(back.frame, back.texels, x, CAMERA_HEIGHT, z))
+           for x in np.linspace(-12, 12, 25) for z in np.linspace(6, 40, 35)]
+    np.testing.assert_allclose([a for a, _ in lit], [b for _, b in lit], rtol=0, atol=1e-9)  # float rounding only
+    assert 0.1 < np.mean([a == 0.0 for a, _ in lit]) < 0.9  # the boxes shade part of the road

@@ -93,7 +93,7 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
     calib = calibration(width, height, camera)
     K = calib[_projection(camera)][:, :3]
     grey = not CAMERAS[camera][1]
-    exposure = AutoExposure(scene.sensor)
+    exposure, shadow = AutoExposure(scene.sensor), None
     with atomic_path(root / "sequences" / name) as folder:
         (folder / camera).mkdir(parents=True)
         with h5py.File(folder / DEPTH_FILE, "w") as h5:
@@ -103,7 +103,7 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
             depth.attrs["units"] = "m, z-depth of the pixel centre; inf = sky"
             depth.attrs["K"] = K
             for k, pose in enumerate(trajectory.poses):
-                linear, depth[k] = render_linear(scene, pose, K, width, height, supersample)
+                linear, depth[k], shadow = render_linear(scene, pose, K, width, height, supersample, shadow)
                 image = capture(linear, scene.sensor, exposure(linear), grey, frame=k)
                 ok = cv2.imwrite(str(folder / camera / f"{k:06d}.png"), image if grey else image[..., ::-1],
                                  [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])

@@ -1,13 +1,13 @@
-"""Numba ray caster for the synthetic world: exact z-depth per pixel centre, anti-aliased colour.
+"""Numba ray caster for the synthetic world: exact z-depth per pixel centre, anti-aliased radiance.
 
 Per frame, a geometry pass casts one ray per pixel centre against the road plane, then rasterises
-each box and cylinder over its projected screen rectangle (near-plane clipped), keeping the nearest
-hit: that depth is the ground truth, so the GT flow from depth + poses is the pinhole projection of
-every pixel centre. Pixels on a silhouette (a neighbour sees another surface) are supersampled
-ss x ss; the shading pass looks up mip-mapped textures with an anisotropic footprint (up to
-MAX_ANISO taps), applies a static directional light with cast shadows (shadows.py) and haze, and
-averages the subsamples of edge
-pixels (textures are prefiltered, so interior pixels need one sample).
+each box, cylinder and sphere over its projected screen rectangle (near-plane clipped), keeping the
+nearest hit: that depth is the ground truth, so the GT flow from depth + poses is the pinhole
+projection of every pixel centre. Pixels on a silhouette (a neighbour sees another surface) are
+supersampled ss x ss; the shading pass looks up mip-mapped textures with an anisotropic footprint (up
+to MAX_ANISO taps), applies a static sun with cast shadows (shadows.py), ambient light and haze, and
+averages the subsamples of edge pixels (textures are prefiltered, so interior pixels need one
+sample). The result is linear radiance; the camera (sensor.py) makes the 8-bit image.
 
 Rays are `d = R @ ((u - cx) / fx, (v - cy) / fy, 1)`: the ray parameter of a hit is its z-depth.
 Pixel centres are at integer coordinates (OpenCV's convention); subsample (a, b) of an ss-times
@@ -24,7 +24,7 @@ from pipeline.datasets.synthetic import textures as tx
 from pipeline.datasets.synthetic.primitives import NEAR, fast, hit, object_corners
 from pipeline.datasets.synthetic.scene import GRID_CELL, GRID_REACH, Scene
 from pipeline.datasets.synthetic.sensor import capture, metered_gain
-from pipeline.datasets.synthetic.shadows import SHADOW_SIZE, shadow_map, sun_frame, sunlit
+from pipeline.datasets.synthetic.shadows import SunShadow, sun_shadow, sunlit
 
 SKY, GROUND = -2, -1
 FAR_GROUND = 1000.0  # m, the road plane beyond this is drawn as sky (depth inf)
@@ -426,12 +426,14 @@ def camera_matrix(width: int, height: int) -> np.ndarray:
     return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
-def render_linear(scene: Scene, pose: np.ndarray, K: np.ndarray, width: int, height: int,
-                  supersample: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Render one view: (radiance (height, width, 3) float64, depth (height, width) float32 z in m, inf = sky).
+def render_linear(scene: Scene, pose: np.ndarray, K: np.ndarray, width: int, height: int, supersample: int = 2,
+                  shadow: SunShadow | None = None) -> tuple[np.ndarray, np.ndarray, SunShadow]:
+    """Render one view: (radiance (height, width, 3) float64, depth (height, width) float32 z in m, inf = sky,
+    the shadow map used).
 
-    pose: (4, 4) camera-to-world; K: (3, 3) intrinsics at (width, height). The camera (sensor.py)
-    turns the radiance into an image.
+    pose: (4, 4) camera-to-world; K: (3, 3) intrinsics at (width, height). `shadow`: the previous frame's
+    map, used again while it serves this camera (shadows.py). The camera (sensor.py) turns the radiance
+    into an image.
     """
     R = np.ascontiguousarray(pose[:3, :3], dtype=np.float64)
     o = np.ascontiguousarray(pose[:3, 3], dtype=np.float64)
@@ -447,20 +449,19 @@ def render_linear(scene: Scene, pose: np.ndarray, K: np.ndarray, width: int, hei
            np.empty((height * ss, width * ss), np.int8))
     trace_edges(*camera, ss, width, height, *objects, centre[1], centre[2], rects, edge, *sub,
                 np.empty(len(rects), np.int64))
-    sun = sun_frame(scene.light[:3], o, R[:, 2])
-    shadow = np.empty((SHADOW_SIZE, SHADOW_SIZE))
-    shadow_map(sun, scene.boxes, scene.cylinders, scene.spheres, shadow, np.empty((8, 3)))
+    if shadow is None or not shadow.serves(o, R[:, 2]):
+        shadow = sun_shadow(scene.light[:3], o, R[:, 2], scene.boxes, scene.cylinders, scene.spheres)
     linear = np.empty((height, width, 3))
     shade(*camera, ss, width, height, *centre, edge, *sub, scene.boxes, scene.cylinders, scene.spheres, scene.road,
           scene.markings,
           scene.path, scene.arclength, scene.grid, scene.grid_origin, scene.light, scene.atlas.data,
-          scene.atlas.offsets, sun, shadow, linear)
-    return linear, centre[0].astype(np.float32)
+          scene.atlas.offsets, shadow.frame, shadow.texels, linear)
+    return linear, centre[0].astype(np.float32), shadow
 
 
 def render_frame(scene: Scene, pose: np.ndarray, K: np.ndarray, width: int, height: int, supersample: int = 2,
                  grey: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """One noiseless still, exposed by its own metering: (image (height, width, 3) RGB or (height, width)
     grey uint8, depth as render_linear). A drive's frames come from render_sequence (auto-exposure, noise)."""
-    linear, depth = render_linear(scene, pose, K, width, height, supersample)
+    linear, depth, _ = render_linear(scene, pose, K, width, height, supersample)
     return capture(linear, scene.sensor, metered_gain(linear, scene.sensor), grey, None), depth

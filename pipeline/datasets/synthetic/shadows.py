@@ -5,9 +5,12 @@ perpendicular to the sunlight, centred SHADOW_AHEAD metres in front of the camer
 distance along the light at which a ray from the sun first hits a box, cylinder or sphere (the road is a
 receiver only). A surface point is lit when its own distance is not behind the map's by more than
 SHADOW_BIAS; the four texels around it are compared and blended bilinearly (percentage-closer
-filtering), which gives shadow edges a penumbra of about one texel. The grid is fixed in the world (its
-centre snapped to whole texels), so a static shadow is the same in every frame: shadows move in the
-images exactly as the surfaces they fall on, and the exact flow from depth and poses stays exact.
+filtering), which gives shadow edges a penumbra of about one texel; over the outer SHADOW_FADE texels
+the shadows fade out, so the map's edge shows no line. The grid is fixed in the world (its centre
+snapped to whole texels), so a static shadow is the same in every frame: shadows move in the images
+exactly as the surfaces they fall on, and the exact flow from depth and poses stays exact. A drive
+rebuilds its map only when the camera has moved REFRESH_M or turned REFRESH_DEG from where it was
+built (`SunShadow.serves`): a map serves the frames in between unchanged.
 
 frame (13,) float64: centre (3), e1 (3), e2 (3), light direction s (3, unit, from the sun), texel.
 """
@@ -15,6 +18,7 @@ frame (13,) float64: centre (3), e1 (3), e2 (3), light direction s (3, unit, fro
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -25,6 +29,33 @@ SHADOW_SIZE = 640  # texels a side: 128 m
 SHADOW_AHEAD = 40.0  # m from the camera to the map's centre, along its horizontal heading
 SHADOW_BACK = 300.0  # m from the map plane back towards the sun where the light's rays start
 SHADOW_BIAS = 0.15  # m
+SHADOW_FADE = 64  # texels
+REFRESH_M, REFRESH_DEG = 8.0, 15.0
+
+
+@dataclass(frozen=True)
+class SunShadow:
+    """One shadow map: its frame (13,), texels (SHADOW_SIZE, SHADOW_SIZE) and the camera it was built for."""
+
+    frame: np.ndarray
+    texels: np.ndarray
+    origin: np.ndarray
+    heading: np.ndarray
+
+    def serves(self, origin: np.ndarray, heading: np.ndarray) -> bool:
+        """Whether a camera at `origin` facing `heading` (3,) is close enough to use this map."""
+        cos = float(heading @ self.heading) / max(float(np.linalg.norm(heading) * np.linalg.norm(self.heading)), 1e-12)
+        return (float(np.linalg.norm(origin - self.origin)) <= REFRESH_M
+                and cos >= math.cos(math.radians(REFRESH_DEG)))
+
+
+def sun_shadow(sun: np.ndarray, origin: np.ndarray, heading: np.ndarray, boxes: np.ndarray, cylinders: np.ndarray,
+               spheres: np.ndarray) -> SunShadow:
+    """The shadow map of the world's objects for a camera at `origin` facing `heading` (see sun_frame)."""
+    frame = sun_frame(sun, origin, heading)
+    texels = np.empty((SHADOW_SIZE, SHADOW_SIZE))
+    shadow_map(frame, boxes, cylinders, spheres, texels, np.empty((8, 3)))
+    return SunShadow(frame, texels, np.array(origin, np.float64), np.array(heading, np.float64))
 
 
 def sun_frame(sun: np.ndarray, origin: np.ndarray, heading: np.ndarray) -> np.ndarray:
@@ -90,10 +121,11 @@ def sunlit(frame, shadow, x, y, z):
     i0, j0 = int(math.floor(a)), int(math.floor(b))
     if i0 < 0 or j0 < 0 or i0 + 1 >= n or j0 + 1 >= n:
         return 1.0
+    strength = min(min(a, b, n - 1 - a, n - 1 - b) / SHADOW_FADE, 1.0)
     wa, wb = a - i0, b - j0
     lit = 0.0
     for dj in range(2):
         for di in range(2):
             if dist <= shadow[j0 + dj, i0 + di] + SHADOW_BIAS:
                 lit += (wa if di else 1.0 - wa) * (wb if dj else 1.0 - wb)
-    return lit
+    return 1.0 - strength * (1.0 - lit)
