@@ -28,19 +28,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.imaging import to_grey
+
 MIN_BASELINE_M = 0.2
 IMAGE_FIGURES = ("mean", "std", "saturated_pct", "dark_pct", "gradient_p50", "gradient_p90", "noise")
 LAPLACIAN = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 
 
 def grey(image: np.ndarray) -> np.ndarray:
-    """(H, W) float32 grey levels of an (H, W), (H, W, 1) or (H, W, 3) RGB uint8 image."""
-    import cv2
-
+    """(H, W) float32 grey levels of an (H, W), (H, W, 1) or (H, W, 3) RGB uint8 image (`imaging.to_grey`)."""
     image = np.asarray(image)
-    if image.ndim == 3 and image.shape[2] == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    return image.reshape(image.shape[:2]).astype(np.float32)
+    colour = image.ndim == 3 and image.shape[2] == 3
+    return to_grey(image[None] if colour else image.reshape(1, *image.shape[:2]))[0].astype(np.float32)
 
 
 def image_figures(image: np.ndarray) -> dict[str, float]:
