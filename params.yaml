@@ -128,8 +128,9 @@ train:
                           # (validation 07, both networks, 2 seeds: half the t of a 4-chunk window; README)
   precision: auto         # auto (float16 on CUDA, bfloat16 on a CPU with native bf16, else float32) | float32 | bfloat16 | float16
   network: {quick: ours, paper: published}   # published: the Keras models' activations, init, no pose standardisation
-  mirror: {quick: true, paper: false}   # mirror half the training pairs left-right (flow and motion; not in the
-                          # paper): balances the turns; validation 07, both networks, 2 seeds: half the t (README)
+  mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper). Off: a
+                          # mirrored pair drives on the left, and on validation 07 the networks then lean left on
+                          # the straights (ST-VO, 5 seeds: t 23.54 ± 2.99 % on, 16.06 ± 2.67 off; README)
   phases: first           # d3's training pairs: every 3rd frame from frame 0 (first: the paper's d3) | from each of
                           # frames 0, 1, 2 (all: three times the pairs of the same drives)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)

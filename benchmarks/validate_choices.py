@@ -29,6 +29,7 @@ import numpy as np
 
 from pipeline import experiments
 from pipeline.config import Params
+from pipeline.evaluation.driving import yaw_response
 from pipeline.evaluation.kitti_metric import evaluate_sequences
 from pipeline.frames import FrameStore
 from pipeline.geometry import to_homogeneous
@@ -53,6 +54,11 @@ CHOICES = {
     # the loader shuffles pairs within windows of buffer_chunks stored chunks (64 pairs each); None: the whole set
     "shuffle window": {"whole training set (ours)": {"buffer_chunks": None}, "4 chunks": {"buffer_chunks": 4}},
     "mirror": {"on (ours)": {"mirror": True}, "off": {"mirror": False}},
+    # the choices that validation 07 preferred one at a time for ST-VO (README), together
+    "combined": {"ours": {},
+                 "constant lr, flow scale 0.1": {"lr_schedule": "constant", "flow_scale": 0.1},
+                 "constant lr, flow scale 0.1, mirror off": {"lr_schedule": "constant", "flow_scale": 0.1,
+                                                             "mirror": False}},
     "both": {"whole set, mirror (ours)": {"buffer_chunks": None, "mirror": True},
              "4 chunks, no mirror": {"buffer_chunks": 4, "mirror": False}},
 }
@@ -67,12 +73,16 @@ FLOWNET_CHOICES = {
 
 
 def validation_error(checkpoint: Path, store: str, sequence: str, frame_store: Path, step: int = 1) -> dict:
-    """KITTI t (%), r (deg/m) and segment count of a trained run on the validation sequence's d<step> group."""
+    """KITTI t (%), r (deg/m) and segment count of a trained run on the validation sequence's d<step> group,
+    with its yaw response (`driving.yaw_response`): the mean estimated yaw on the straight frames (a turn
+    habit shows there) and the slope over the turning ones."""
     with FrameStore(frame_store) as frames:
         gt = to_homogeneous(frames.poses[::step])
     estimate = Predictor.load(checkpoint).trajectory(store, f"{sequence}_d{step}", first_pose=gt[0])
     result = evaluate_sequences({sequence: (gt, estimate)}, fps=10.0, step=step)
-    return {"t_err_pct": result.t_err_pct, "r_err_deg_per_m": result.r_err_deg_per_m, "segments": result.segments}
+    yaw = yaw_response([(gt, estimate)], step=step)
+    return {"t_err_pct": result.t_err_pct, "r_err_deg_per_m": result.r_err_deg_per_m, "segments": result.segments,
+            "straight_yaw_deg": yaw.straight_yaw_deg, "yaw_slope": yaw.slope}
 
 
 def phase_rows(params: Params, flow: str, arch: str, seeds: list[int], scratch: Path) -> list[dict]:
@@ -112,13 +122,14 @@ def phase_rows(params: Params, flow: str, arch: str, seeds: list[int], scratch: 
 def summary_row(choice: str, label: str, seeds: list[int], per_seed: list[dict]) -> dict:
     """One table row: the per-seed results and their mean and sample std; printed."""
     row = {"choice": choice, "value": label, "seeds": seeds, "per_seed": per_seed}
-    for key in ("t_err_pct", "r_err_deg_per_m", "val_pose"):
+    for key in ("t_err_pct", "r_err_deg_per_m", "val_pose", "straight_yaw_deg", "yaw_slope"):
         values = [s[key] for s in per_seed]
         row[key] = float(np.mean(values))
         row[f"{key}_std"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
     per_seed_t = ", ".join(f"{x['t_err_pct']:.2f}" for x in per_seed)
     print(f"{choice:12} {label:18} t {row['t_err_pct']:7.2f} ± {row['t_err_pct_std'] or 0:5.2f} %  "
-          f"r {row['r_err_deg_per_m']:.4f}  val pose {row['val_pose']:.4g}  "
+          f"r {row['r_err_deg_per_m']:.4f}  val pose {row['val_pose']:.4g}  straight yaw "
+          f"{row['straight_yaw_deg']:+.3f} ± {row['straight_yaw_deg_std'] or 0:.3f} deg, slope {row['yaw_slope']:.2f}  "
           f"({per_seed[0]['segments']} segments, seeds {seeds}; t per seed {per_seed_t})", flush=True)
     return row
 
