@@ -54,6 +54,7 @@ stages:
           - datasets.${item.dataset}.camera
           - datasets.${item.dataset}.layout
           - datasets.${item.dataset}.frames
+          - datasets.${item.dataset}.train
           - synth
     outs:
       - data/raw/${item.dataset}

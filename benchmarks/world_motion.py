@@ -44,10 +44,10 @@ def world_columns(params_path: Path, profile: str | None) -> dict[str, dict[str,
         params = Params.load(params_path)
     spec, synth = params.datasets["synthetic"], params.synth
     splits = {"train": spec.train, "validation": spec.validation, "test": spec.test}
-    columns = {}
+    columns, mirrored = {}, synth.mirrored(spec.train)
     for split, names in splits.items():
         if names:
-            drives = [sequence_trajectory(n, synth.frames_of(n), synth.seed).poses for n in names]
+            drives = [sequence_trajectory(n, synth.frames_of(n), synth.seed, n in mirrored).poses for n in names]
             columns[f"synthetic {split} {names[0]}-{names[-1]}"] = driving_figures(drives, FPS)
     return columns
 

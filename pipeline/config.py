@@ -14,6 +14,7 @@ import dataclasses
 import difflib
 import types
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Union
@@ -95,10 +96,21 @@ class Synth:
     height: int
     seed: int
     workers: int
+    balance_turns: bool               # render some training drives mirrored so their net turns cancel
 
     def frames_of(self, sequence: str) -> int:
         """Frames rendered for `sequence`."""
         return self.sequence_frames.get(sequence, self.frames)
+
+    def mirrored(self, train: Sequence[str]) -> frozenset[str]:
+        """The training drives rendered mirrored (`synthetic.turn_balanced`) with balance_turns, else none;
+        validation and test drives are never mirrored: they stay drawn like each other."""
+        if not self.balance_turns:
+            return frozenset()
+        from pipeline.datasets.synthetic import net_turn_deg, sequence_trajectory, turn_balanced
+
+        return turn_balanced({name: net_turn_deg(sequence_trajectory(name, self.frames_of(name), self.seed))
+                              for name in train})
 
 
 @dataclass(frozen=True)

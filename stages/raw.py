@@ -21,11 +21,12 @@ def run(params: Params, dataset: str | None = None) -> None:
 
         synth = params.synth
         frames = {name: synth.frames_of(name) for name in spec.sequences}
-        log.info("render the synthetic world: %d sequences, %d frames (%s)", len(spec.sequences),
-                 sum(frames.values()), ", ".join(f"{k} {v}" for k, v in frames.items()))
+        mirrored = synth.mirrored(spec.train)
+        log.info("render the synthetic world: %d sequences, %d frames (%s); drives mirrored: %s", len(spec.sequences),
+                 sum(frames.values()), ", ".join(f"{k} {v}" for k, v in frames.items()), ", ".join(sorted(mirrored)) or "none")
         render_dataset(target, sequences=spec.sequences, frames=frames, width=synth.width,
                        height=synth.height, seed=synth.seed, workers=synth.workers, progress=not quiet(),
-                       camera=spec.camera)
+                       camera=spec.camera, mirrored=mirrored)
     elif spec.layout == "malaga":
         from pipeline.datasets.malaga import download_malaga, import_malaga
 

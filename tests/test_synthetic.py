@@ -174,6 +174,48 @@ def test_the_world_drives_like_kitti():
         assert 10.0 < figures["speed_p5_kmh"] < 18.0 and 28.0 < figures["speed_p50_kmh"] < 42.0 < figures["speed_p95_kmh"]
 
 
+def test_a_mirrored_drive_is_the_drive_reflected():
+    """mirrored=True turns every bend and turn the other way and changes nothing else: the path is the
+    unmirrored one's reflected in x, the same speeds, the opposite yaw rates and net turn."""
+    from pipeline.datasets.synthetic import net_turn_deg
+
+    drive, mirrored = sequence_trajectory("04", frames=200), sequence_trajectory("04", frames=200, mirrored=True)
+    assert np.array_equal(mirrored.speed, drive.speed) and np.array_equal(mirrored.yaw_rate, -drive.yaw_rate)
+    assert np.array_equal(mirrored.path_xz, drive.path_xz * [-1.0, 1.0])
+    assert np.array_equal(mirrored.poses[:, [0, 2], 3], drive.poses[:, [0, 2], 3] * [-1.0, 1.0])
+    assert net_turn_deg(mirrored) == -net_turn_deg(drive)
+    assert net_turn_deg(drive) == pytest.approx(255.7, abs=0.05)  # 04 of the quick training set turns right
+
+
+def test_render_dataset_renders_the_mirrored_drives_mirrored(tmp_path):
+    """render_dataset(mirrored=...) writes the mirrored drive's poses for those sequences only."""
+    render_dataset(tmp_path, ["00", "03"], frames=4, width=64, height=24, seed=0, progress=False, mirrored={"03"})
+    for name, mirrored in (("00", False), ("03", True)):
+        poses = sequence_trajectory(name, frames=4, mirrored=mirrored).poses
+        np.testing.assert_allclose(open_sequence(tmp_path, name).poses, invert(poses[0]) @ poses, atol=1e-9)
+    unmirrored = sequence_trajectory("03", frames=4).poses
+    assert np.abs(open_sequence(tmp_path, "03").poses - invert(unmirrored[0]) @ unmirrored).max() > 1e-3
+
+
+def test_turn_balanced_cancels_the_net_turn():
+    """The greedy partition on constructed turns (largest first, each mirrored when that moves the sum
+    toward zero), and on the configured training drives: their net turn +259 deg -> -23 deg."""
+    from pipeline.config import Params
+    from pipeline.datasets.synthetic import net_turn_deg, turn_balanced
+
+    # 256 -> 256; -95 -> 161; -86 -> 75; 81.5 mirrored -> -6.5; 70 -> 63.5; 59.5 mirrored -> 4; -26.5 -> -22.5
+    turns = {"00": -26.5, "01": 70.0, "02": 59.5, "03": -86.0, "04": 256.0, "05": 81.5, "06": -95.0}
+    assert turn_balanced(turns) == {"02", "05"}
+    assert turn_balanced({"a": 10.0, "b": 10.0}) == {"b"} and turn_balanced({"a": 5.0}) == frozenset()
+    params = Params.load(Path(__file__).resolve().parents[1] / "params.yaml")
+    spec, synth = params.spec("synthetic"), params.synth
+    mirrored = synth.mirrored(spec.train)
+    drives = {n: net_turn_deg(sequence_trajectory(n, synth.frames_of(n), synth.seed, n in mirrored)) for n in spec.train}
+    unbalanced = sum(net_turn_deg(sequence_trajectory(n, synth.frames_of(n), synth.seed)) for n in spec.train)
+    assert mirrored == {"02", "05"} and unbalanced == pytest.approx(259.0, abs=0.5)
+    assert sum(drives.values()) == pytest.approx(-23.0, abs=0.5) and abs(sum(drives.values())) < min(map(abs, drives.values()))
+
+
 def test_default_set_is_car_like():
     for name in DEFAULT_SEQUENCES:
         trajectory = sequence_trajectory(name)

@@ -14,9 +14,11 @@ x width, 1.65 m above the road, 10 Hz) on a car-like drive (0-60 km/h, stops, tu
 from pipeline.datasets.synthetic.dataset import (
     DEFAULT_SEQUENCES,
     calibration,
+    net_turn_deg,
     render_dataset,
     render_sequence,
     sequence_trajectory,
+    turn_balanced,
 )
 from pipeline.datasets.synthetic.groundtruth import (
     DEPTH_FILE,
@@ -33,6 +35,7 @@ from pipeline.datasets.synthetic.scene import build_scene
 
 __all__ = [
     "CAMERA_HEIGHT", "DEFAULT_SEQUENCES", "DEPTH_FILE", "MAX_SPEED", "MAX_YAW_RATE", "build_scene", "calibration",
-    "camera_matrix", "depth_path", "generate_trajectory", "gt_flow", "gt_flow_at_size", "load_depth",
+    "camera_matrix", "depth_path", "generate_trajectory", "gt_flow", "gt_flow_at_size", "load_depth", "net_turn_deg",
     "render_dataset", "render_frame", "render_sequence", "resize_flow", "sequence_gt_flow", "sequence_trajectory",
+    "turn_balanced",
 ]

@@ -20,7 +20,7 @@ from __future__ import annotations
 import sys
 import time
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from functools import partial
 from pathlib import Path
 
@@ -72,14 +72,40 @@ def _style(name: str) -> int:
     return int(name) if name.isdigit() else zlib.crc32(name.encode())
 
 
-def sequence_trajectory(name: str, frames: int = 240, seed: int = 0) -> Trajectory:
+def sequence_trajectory(name: str, frames: int = 240, seed: int = 0, mirrored: bool = False) -> Trajectory:
     """The drive of sequence `name` (what render_sequence renders), without rendering anything."""
-    return generate_trajectory(frames, sequence_rng(seed, name), style=_style(name), fps=FPS)
+    return generate_trajectory(frames, sequence_rng(seed, name), style=_style(name), fps=FPS, mirrored=mirrored)
+
+
+def net_turn_deg(trajectory: Trajectory) -> float:
+    """How far a drive turns in all, right positive (deg): its yaw rate integrated over the frames."""
+    return float(np.degrees(np.sum(trajectory.yaw_rate[:-1]) / FPS))
+
+
+def turn_balanced(turns: Mapping[str, float]) -> frozenset[str]:
+    """The drives to render mirrored, of drives with net turns `turns` ({name: deg, `net_turn_deg`}), so
+    that their net turns nearly cancel.
+
+    A set of short drives turns more one way than the other by chance (quick training 00-06: +259 deg,
+    one drive alone +256), and a network learns that as a habit: it leans that way on every straight.
+    Greedy partition: the drives by decreasing |net turn| (then name), each mirrored when that brings the
+    running sum closer to zero, so the sum ends within the last drive's turn of zero, usually nearer.
+    Only the turn directions change; every drive keeps its speeds, stops and right-hand traffic."""
+    total, mirrored = 0.0, set()
+    for name in sorted(turns, key=lambda n: (-abs(turns[n]), n)):
+        if abs(total - turns[name]) < abs(total + turns[name]):
+            mirrored.add(name)
+            total -= turns[name]
+        else:
+            total += turns[name]
+    return frozenset(mirrored)
 
 
 def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, height: int = 188, seed: int = 0,
-                    supersample: int = 2, progress: bool = False, camera: str = DEFAULT_CAMERA) -> None:
-    """Render sequence `name` into `root` (layout above); its folder and pose file are written atomically."""
+                    supersample: int = 2, progress: bool = False, camera: str = DEFAULT_CAMERA,
+                    mirrored: bool = False) -> None:
+    """Render sequence `name` into `root` (layout above); its folder and pose file are written atomically.
+    mirrored: its drive's turns the other way (`generate_trajectory`)."""
     import cv2
     import h5py
 
@@ -88,7 +114,7 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
     start = time.perf_counter()
     root = Path(root)
     rng = sequence_rng(seed, name)
-    trajectory = generate_trajectory(frames, rng, style=_style(name), fps=FPS)
+    trajectory = generate_trajectory(frames, rng, style=_style(name), fps=FPS, mirrored=mirrored)
     scene = build_scene(trajectory, rng)  # the same generator, continued: world follows the path
     calib = calibration(width, height, camera)
     K = calib[_projection(camera)][:, :3]
@@ -122,12 +148,12 @@ def render_sequence(root: Path, name: str, frames: int = 240, width: int = 620, 
 
 def render_dataset(root: Path, sequences: Sequence[str] = DEFAULT_SEQUENCES, frames: int | Mapping[str, int] = 240,
                    width: int = 620, height: int = 188, seed: int = 0, workers: int = 1, progress: bool = True,
-                   supersample: int = 2, camera: str = DEFAULT_CAMERA) -> None:
+                   supersample: int = 2, camera: str = DEFAULT_CAMERA, mirrored: Collection[str] = ()) -> None:
     """Render all `sequences` into `root`, replacing it atomically (built in a temporary folder).
 
     frames: per sequence ({name: frames}) or one count for all. workers > 1 renders sequences in
     parallel processes (spawn start method), the longest first. Every sequence has its own world
-    and appearance.
+    and appearance. mirrored: the sequences whose drives turn the other way (`turn_balanced`).
     """
     counts = {name: frames[name] if isinstance(frames, Mapping) else frames for name in sequences}
     order = sorted(sequences, key=lambda name: -counts[name])
@@ -135,13 +161,13 @@ def render_dataset(root: Path, sequences: Sequence[str] = DEFAULT_SEQUENCES, fra
         tmp.mkdir(parents=True)
         job = partial(_render_into, tmp, width=width, height=height, seed=seed, supersample=supersample,
                       progress=progress, camera=camera)
-        map_per_process(job, [(name, counts[name]) for name in order], workers)
+        map_per_process(job, [(name, counts[name], name in mirrored) for name in order], workers)
 
 
-def _render_into(root: Path, sequence: tuple[str, int], **kwargs) -> None:
-    """Render one (name, frames) sequence into `root` (a worker of render_dataset)."""
+def _render_into(root: Path, sequence: tuple[str, int, bool], **kwargs) -> None:
+    """Render one (name, frames, mirrored) sequence into `root` (a worker of render_dataset)."""
     import cv2
 
     cv2.setNumThreads(1)
-    name, frames = sequence
-    render_sequence(root, name, frames=frames, **kwargs)
+    name, frames, mirrored = sequence
+    render_sequence(root, name, frames=frames, mirrored=mirrored, **kwargs)

@@ -101,8 +101,14 @@ def _smooth_noise(rng: np.random.Generator, t: np.ndarray, amplitude: float, fre
     return amplitude * out / 3.0
 
 
-def generate_trajectory(frames: int, rng: np.random.Generator, style: int = 0, fps: float = 10.0) -> Trajectory:
-    """Simulate a drive of `frames` frames at `fps` with driving style `style` (index into STYLES)."""
+def generate_trajectory(frames: int, rng: np.random.Generator, style: int = 0, fps: float = 10.0,
+                        mirrored: bool = False) -> Trajectory:
+    """Simulate a drive of `frames` frames at `fps` with driving style `style` (index into STYLES).
+
+    mirrored: every bend and turn the other way (the same draws: the same speeds, stops and shake), so
+    the path is the unmirrored one's reflected in x. The world is built along the path, so the car still
+    keeps to the right of its road: a drive mirrored, not a camera image (`dataset.turn_balanced`)."""
+    handed = -1.0 if mirrored else 1.0
     steps_per_frame = int(round(SIM_RATE / fps))
     n = (frames - 1) * steps_per_frame + 1
     dt = 1.0 / SIM_RATE
@@ -148,7 +154,7 @@ def generate_trajectory(frames: int, rng: np.random.Generator, style: int = 0, f
             accel = min(accel, 0.0) if v == MAX_SPEED else max(accel, 0.0)
         # Yaw rate = speed x curvature, limited in rate, lateral acceleration and magnitude.
         limit = min(MAX_YAW_RATE, MAX_LATERAL_ACCEL / max(v, 1e-6), v / MIN_TURN_RADIUS)
-        target_w = _clip(v * curvature, -limit, limit)
+        target_w = _clip(handed * v * curvature, -limit, limit)
         yaw_rate += _clip(target_w - yaw_rate, -YAW_ACCEL * dt, YAW_ACCEL * dt)
         yaw_rate = _clip(yaw_rate, -limit, limit)
         heading += yaw_rate * dt
