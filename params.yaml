@@ -78,7 +78,7 @@ synth:
   seed: 0
   workers: 2
   balance_turns: true     # render some training drives with their turns mirrored (not their images: traffic stays on
-                          # the right) so the training turns cancel (quick 00-06: +259 deg net otherwise, a right habit)
+                          # the right) so the training turns cancel (quick 00-06: +259 deg net otherwise)
 
 blur:
   radius: 10              # the paper's: kernel (2r+1)^2, sigma 0.3 (r - 1) + 0.8 (OpenCV's rule), at KITTI's width

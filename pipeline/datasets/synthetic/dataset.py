@@ -87,7 +87,7 @@ def turn_balanced(turns: Mapping[str, float]) -> frozenset[str]:
     that their net turns nearly cancel.
 
     A set of short drives turns more one way than the other by chance (quick training 00-06: +259 deg,
-    one drive alone +256), and a network learns that as a habit: it leans that way on every straight.
+    one drive alone +256), a habit a network could learn and lean by on every straight.
     Greedy partition: the drives by decreasing |net turn| (then name), each mirrored when that brings the
     running sum closer to zero, so the sum ends within the last drive's turn of zero, usually nearer.
     Only the turn directions change; every drive keeps its speeds, stops and right-hand traffic."""
