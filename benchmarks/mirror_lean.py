@@ -32,7 +32,7 @@ import numpy as np
 from benchmarks.validate_choices import summary_row, validation_error
 from pipeline import experiments, geometry
 from pipeline.config import Params
-from pipeline.evaluation.driving import STRAIGHT_DEG, frame_motions, yaw_deg
+from pipeline.evaluation.driving import yaw_response
 from pipeline.flow import compute_flow
 from pipeline.flowstore import compute_store
 from pipeline.frames import FrameStore
@@ -128,9 +128,9 @@ def training_rows(params: Params, arch: str, seeds: list[int], scratch: Path) ->
 
 
 def true_straight_yaw(poses: np.ndarray) -> float:
-    """The true mean yaw (deg a frame) over the straight frames of a drive (`driving.yaw_response`'s)."""
-    yaw = yaw_deg(frame_motions(geometry.to_homogeneous(poses)))
-    return float(yaw[np.abs(yaw) < STRAIGHT_DEG].mean())
+    """The true mean yaw (deg a frame) over the straight frames of a drive: `yaw_response` of the truth."""
+    gt = geometry.to_homogeneous(poses)
+    return yaw_response([(gt, gt)]).straight_yaw_deg
 
 
 def main() -> None:
