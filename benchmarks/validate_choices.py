@@ -53,14 +53,13 @@ CHOICES = {
     "epochs": {"2 (ours)": {"epochs": 2}, "4": {"epochs": 4}},
     # the loader shuffles pairs within windows of buffer_chunks stored chunks (64 pairs each); None: the whole set
     "shuffle window": {"whole training set (ours)": {"buffer_chunks": None}, "4 chunks": {"buffer_chunks": 4}},
-    "mirror": {"on (ours)": {"mirror": True}, "off": {"mirror": False}},
-    # the choices that validation 07 preferred one at a time for ST-VO (README), together
+    "mirror": {"off (ours, the paper's)": {"mirror": False}, "on": {"mirror": True}},
+    # the choices that validation 07 preferred one at a time for ST-VO with two seeds (README), together
     "combined": {"ours": {},
-                 "constant lr, flow scale 0.1": {"lr_schedule": "constant", "flow_scale": 0.1},
-                 "constant lr, flow scale 0.1, mirror off": {"lr_schedule": "constant", "flow_scale": 0.1,
-                                                             "mirror": False}},
-    "both": {"whole set, mirror (ours)": {"buffer_chunks": None, "mirror": True},
-             "4 chunks, no mirror": {"buffer_chunks": 4, "mirror": False}},
+                 "constant lr, flow scale 0.1": {"lr_schedule": "constant", "flow_scale": 0.1}},
+    # the loader's window and mirroring together: today's defaults against the earlier ones
+    "both": {"whole set, no mirror (ours)": {"buffer_chunks": None, "mirror": False},
+             "4 chunks, mirror (earlier)": {"buffer_chunks": 4, "mirror": True}},
 }
 # FlowNet recipe choice -> {label: FlowNetPretrain overrides}; the first entry is the default profile's value.
 FLOWNET_CHOICES = {
