@@ -127,3 +127,24 @@ def test_yaw_response_of_real_vo_on_kitti(reference):
         r = yaw_response([(read_poses(folder / f"{name}_gt.txt"), read_poses(folder / f"{name}_{estimate}.txt"))])
         assert r.turning == turning and r.slope == pytest.approx(1.0, abs=0.004), name
         assert abs(r.bias_deg) < 0.003 and abs(r.straight_yaw_deg) < 0.025, name
+
+
+def test_straight_yaw_error_by_speed_and_sequence():
+    """benchmarks.straight_yaw: a lean that grows with speed and one at the stops, read off exactly; the
+    turning frame (3 deg) is no straight frame; a d2 variant's yaws and steps are per recording frame."""
+    from benchmarks.straight_yaw import straight_errors
+
+    pairs = {"stopped": (turning_drive([0.0] * 4, step=0.0), turning_drive([-0.2] * 4, step=0.0)),
+             "slow": (turning_drive([0.0] * 10 + [3.0], step=0.3), turning_drive([0.1] * 10 + [2.0], step=0.3)),
+             "fast": (turning_drive([0.1] * 6, step=1.0), turning_drive([0.4] * 6, step=1.0))}
+    errors = straight_errors(pairs, step=1)
+    expected = {"speed 0-0.05 m": (4, -0.2), "speed 0.05-0.4 m": (10, 0.1), "speed 0.4-0.8 m": (0, None),
+                "speed 0.8-1.2 m": (6, 0.3), "speed 1.2-inf m": (0, None),
+                "sequence stopped": (4, -0.2), "sequence slow": (10, 0.1), "sequence fast": (6, 0.3)}
+    assert list(errors) == list(expected)
+    for key, (frames, error) in expected.items():
+        assert errors[key]["frames"] == frames, key
+        assert errors[key]["yaw_error_deg"] == (None if error is None else pytest.approx(error, abs=1e-9)), key
+    # the same drives as a d2 variant: per recording frame, 1.0 m a pair is 0.5 m a frame
+    halved = straight_errors({"fast": pairs["fast"]}, step=2)
+    assert halved["speed 0.4-0.8 m"] == {"frames": 6, "yaw_error_deg": pytest.approx(0.15, abs=1e-9)}
