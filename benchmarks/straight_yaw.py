@@ -54,6 +54,17 @@ def straight_errors(pairs: dict[str, tuple[np.ndarray, np.ndarray]], step: int) 
             for key, mask in groups.items()}
 
 
+def over_seeds(per_seed: list[dict[str, dict]]) -> dict[str, dict]:
+    """{key: {'frames', 'seeds', 'mean', 'std'}} of `straight_errors` results, one per seed: the mean and
+    sample std of the seeds' errors where a seed has frames (the frames are the drives', alike for all)."""
+    out = {}
+    for key, first in per_seed[0].items():
+        values = [errors[key]["yaw_error_deg"] for errors in per_seed if errors[key]["yaw_error_deg"] is not None]
+        out[key] = {"frames": first["frames"], "seeds": len(values), "mean": float(np.mean(values)) if values else None,
+                    "std": float(np.std(values, ddof=1)) if len(values) > 1 else None}
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", default="d1", choices=experiments.TEST_VARIANTS)
@@ -66,15 +77,8 @@ def main() -> None:
         if item.variant == args.variant:
             pairs = read_trajectories(ROOT / item.predictions, gt, args.variant)
             per_seed[item.label].append(straight_errors(pairs, VARIANTS[args.variant].step))
-    table = {}
-    for label in sorted(per_seed, key=lambda m: METHODS.index(m) if m in METHODS else len(METHODS)):
-        seeds = per_seed[label]
-        table[label] = {}
-        for key in seeds[0]:
-            values = [s[key]["yaw_error_deg"] for s in seeds if s[key]["yaw_error_deg"] is not None]
-            table[label][key] = {"frames": seeds[0][key]["frames"], "seeds": len(values),
-                                 "mean": float(np.mean(values)) if values else None,
-                                 "std": float(np.std(values, ddof=1)) if len(values) > 1 else None}
+    table = {label: over_seeds(per_seed[label])
+             for label in sorted(per_seed, key=lambda m: METHODS.index(m) if m in METHODS else len(METHODS))}
     keys = list(next(iter(table.values())))
     print(f"yaw error on the straight frames (|true yaw| < {STRAIGHT_DEG} deg), {spec.name} {args.variant}, "
           f"deg per frame, mean ± std over seeds {train.seeds}")

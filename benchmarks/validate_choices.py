@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.straight_yaw import over_seeds, straight_errors
 from pipeline import experiments
 from pipeline.config import Params
 from pipeline.evaluation.driving import yaw_response
@@ -74,14 +75,17 @@ FLOWNET_CHOICES = {
 def validation_error(checkpoint: Path, store: str, sequence: str, frame_store: Path, step: int = 1) -> dict:
     """KITTI t (%), r (deg/m) and segment count of a trained run on the validation sequence's d<step> group,
     with its yaw response (`driving.yaw_response`): the mean estimated yaw on the straight frames (a turn
-    habit shows there) and the slope over the turning ones."""
+    habit shows there), the slope over the turning ones, and the straights' yaw error by speed
+    (`straight_yaw.straight_errors`: forward motion read as a turn grows with speed)."""
     with FrameStore(frame_store) as frames:
         gt = to_homogeneous(frames.poses[::step])
     estimate = Predictor.load(checkpoint).trajectory(store, f"{sequence}_d{step}", first_pose=gt[0])
     result = evaluate_sequences({sequence: (gt, estimate)}, fps=10.0, step=step)
     yaw = yaw_response([(gt, estimate)], step=step)
+    by_speed = {key: value for key, value in straight_errors({sequence: (gt, estimate)}, step).items()
+                if key.startswith("speed")}
     return {"t_err_pct": result.t_err_pct, "r_err_deg_per_m": result.r_err_deg_per_m, "segments": result.segments,
-            "straight_yaw_deg": yaw.straight_yaw_deg, "yaw_slope": yaw.slope}
+            "straight_yaw_deg": yaw.straight_yaw_deg, "yaw_slope": yaw.slope, "straight_yaw_error_by_speed": by_speed}
 
 
 def phase_rows(params: Params, flow: str, arch: str, seeds: list[int], scratch: Path) -> list[dict]:
@@ -125,11 +129,15 @@ def summary_row(choice: str, label: str, seeds: list[int], per_seed: list[dict])
         values = [s[key] for s in per_seed]
         row[key] = float(np.mean(values))
         row[f"{key}_std"] = float(np.std(values, ddof=1)) if len(values) > 1 else None
+    row["straight_yaw_error_by_speed"] = over_seeds([s["straight_yaw_error_by_speed"] for s in per_seed])
+    by_speed = ", ".join(f"{key.removeprefix('speed ')} {v['mean']:+.3f}"
+                         for key, v in row["straight_yaw_error_by_speed"].items() if v["mean"] is not None)
     per_seed_t = ", ".join(f"{x['t_err_pct']:.2f}" for x in per_seed)
     print(f"{choice:12} {label:18} t {row['t_err_pct']:7.2f} ± {row['t_err_pct_std'] or 0:5.2f} %  "
           f"r {row['r_err_deg_per_m']:.4f}  val pose {row['val_pose']:.4g}  straight yaw "
           f"{row['straight_yaw_deg']:+.3f} ± {row['straight_yaw_deg_std'] or 0:.3f} deg, slope {row['yaw_slope']:.2f}  "
-          f"({per_seed[0]['segments']} segments, seeds {seeds}; t per seed {per_seed_t})", flush=True)
+          f"({per_seed[0]['segments']} segments, seeds {seeds}; t per seed {per_seed_t}); straight yaw error by speed "
+          f"(m a frame): {by_speed}", flush=True)
     return row
 
 
