@@ -210,7 +210,7 @@ stages:
           - train.buffer_chunks
           - train.precision
           - train.network
-          - train.mirror
+          - train.mirror.${item.flow}
           - train.phases
           - train.${item.arch}
     outs:
@@ -241,7 +241,7 @@ stages:
           - train.buffer_chunks
           - train.precision
           - train.network
-          - train.mirror
+          - train.mirror.${item.flow}
           - train.phases
           - train.${item.arch}
     outs:

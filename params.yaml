@@ -130,9 +130,13 @@ train:
                           # (validation 07, both networks, 2 seeds: half the t of a 4-chunk window; README)
   precision: auto         # auto (float16 on CUDA, bfloat16 on a CPU with native bf16, else float32) | float32 | bfloat16 | float16
   network: {quick: ours, paper: published}   # published: the Keras models' activations, init, no pose standardisation
-  mirror: false           # mirror half the training pairs left-right (flow and motion; not in the paper). Off: a
-                          # mirrored pair drives on the left, and on validation 07 the networks then lean left on
-                          # the straights (ST-VO, 5 seeds: t 23.54 ± 2.99 % on, 16.06 ± 2.67 off; README)
+  mirror:                 # per flow: mirror half the training pairs left-right (flow and motion; not in the paper).
+    bf: false             # off: mirrored BF pairs make the networks lean left on validation 07's straights
+                          # (ST-VO, 5 seeds: t 23.54 ± 2.99 % on, 16.06 ± 2.67 off; README)
+    flownet: {quick: true, paper: false}   # on: validation 07 ahead for both FlowNet-flow networks (ST-VO,
+                          # 5 seeds: 30.96 ± 2.56 % on, 42.87 ± 5.34 off; LS-VO, 3 seeds: 28.93 ± 5.86, 44.05 ± 7.47)
+    dis: false
+    farneback: false
   phases: first           # d3's training pairs: every 3rd frame from frame 0 (first: the paper's d3) | from each of
                           # frames 0, 1, 2 (all: three times the pairs of the same drives)
   checkpoint_seconds: 60  # resume point at most this old after a crash (no stage depends on it: weights don't)

@@ -42,7 +42,8 @@ from stages.train import config as train_config
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "validate_choices.json"
 
-# choice -> {label: TrainConfig overrides}; the first entry of each is the default profile's value.
+# choice -> {label: TrainConfig overrides}; the first entry of each is the default profile's value (mirror:
+# on BF flow).
 CHOICES = {
     "beta": {"1000 (ours)": {"beta": 1000.0}, "20 (paper)": {"beta": 20.0}},
     "lr schedule": {"cosine (ours)": {"lr_schedule": "cosine"}, "constant (paper)": {"lr_schedule": "constant"}},
@@ -54,12 +55,13 @@ CHOICES = {
     "epochs": {"2 (ours)": {"epochs": 2}, "4": {"epochs": 4}},
     # the loader shuffles pairs within windows of buffer_chunks stored chunks (64 pairs each); None: the whole set
     "shuffle window": {"whole training set (ours)": {"buffer_chunks": None}, "4 chunks": {"buffer_chunks": 4}},
-    "mirror": {"off (ours, the paper's)": {"mirror": False}, "on": {"mirror": True}},
+    # per flow in params.yaml (train.mirror): off for BF flow, on for FlowNet flow (the paper: off)
+    "mirror": {"off (the paper's; ours on BF)": {"mirror": False}, "on (ours on FlowNet)": {"mirror": True}},
     # the choices that validation 07 preferred one at a time for ST-VO with two seeds (README), together
     "combined": {"ours": {},
                  "constant lr, flow scale 0.1": {"lr_schedule": "constant", "flow_scale": 0.1}},
     # the loader's window and mirroring together: today's defaults against the earlier ones
-    "both": {"whole set, no mirror (ours)": {"buffer_chunks": None, "mirror": False},
+    "both": {"whole set, no mirror (ours on BF)": {"buffer_chunks": None, "mirror": False},
              "4 chunks, mirror (earlier)": {"buffer_chunks": 4, "mirror": True}},
 }
 # FlowNet recipe choice -> {label: FlowNetPretrain overrides}; the first entry is the default profile's value.

@@ -33,7 +33,7 @@ END = "  # <<< end of the derived stages\n"
 RESOLVED = "data/params.resolved.yaml"
 TRAIN_PARAMS = ("train_dataset", "datasets.${train_dataset}.train", "datasets.${train_dataset}.validation",
                 "train.encoding.${item.flow}", "train.flow_scale", "train.color_max_norm", "train.rotation",
-                "train.buffer_chunks", "train.precision", "train.network", "train.mirror", "train.phases",
+                "train.buffer_chunks", "train.precision", "train.network", "train.mirror.${item.flow}", "train.phases",
                 "train.${item.arch}")
 PREDICT_PARAMS = ("dataset", "train_dataset", "datasets.${dataset}.test")
 RUN_MATRIX = {"flow": "${train.flows}", "arch": "${train.archs}", "seed": "${train.seeds}"}

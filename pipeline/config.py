@@ -177,7 +177,7 @@ class Train:
     buffer_chunks: int | None        # stored chunks shuffled together; None: the whole training set
     precision: Literal["auto", "float32", "bfloat16", "float16"]
     network: Literal["ours", "published"]
-    mirror: bool
+    mirror: dict[str, bool]           # per trained flow: mirror half the training pairs left-right
     phases: Literal["first", "all"]   # a step-k training variant's groups: from frame 0 only, or from each of 0..k-1
     checkpoint_seconds: float
     # one recipe per registered network, each under its own key (train.lsvo, train.stvo): a new network's
@@ -341,8 +341,9 @@ def _parse_profile(cls: type, data: dict, profile: str, path: Path) -> Params:
     for flow in params.train.flows:
         if flow not in stored:
             raise InputError(f"{path}: train.flows: {flow!r} has no flow stores: add it to flow.methods too")
-        if flow not in params.train.encoding:
-            raise InputError(f"{path}: train.encoding: no encoding for the trained flow {flow!r}")
+        for key in ("encoding", "mirror"):
+            if flow not in getattr(params.train, key):
+                raise InputError(f"{path}: train.{key}: no entry for the trained flow {flow!r}")
     for name, spec in params.datasets.items():
         unknown = sorted(set(spec.train + spec.validation + spec.test) - set(spec.sequences))
         if unknown:

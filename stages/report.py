@@ -32,6 +32,7 @@ def configuration(params: Params, facts: dict[str, dict]) -> dict:
         "epochs": {arch: params.network(arch).epochs for arch in train.archs},
         "beta": {arch: params.network(arch).beta for arch in train.archs},
         "flow_encoding": {flow: train.encoding[flow] for flow in train.flows}, "flow_scale": train.flow_scale,
+        "mirror": {flow: train.mirror[flow] for flow in train.flows},
         "bf_preset": params.flow.settings["bf"].preset,
         "bf_backend": "numba on a CPU, torch on CUDA (brox backend 'auto')",
         "flownet_weights_sha256": sha256_file(weights) if weights.is_file() else "absent",

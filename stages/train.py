@@ -18,8 +18,7 @@ def config(params: Params, run: experiments.Run) -> TrainConfig:
         color_max_norm=section.color_max_norm, rotation=section.rotation, pose_loss=net.pose_loss, beta=net.beta,
         flow_loss=net.flow_loss, flow_weight=net.flow_weight,
         val_sequences=tuple(params.train_data.validation), buffer_chunks=section.buffer_chunks, precision=section.precision,
-        network=section.network,
-        mirror=section.mirror,
+        network=section.network, mirror=section.mirror[run.flow],
     )
 
 

@@ -41,6 +41,8 @@ def test_study_profile_is_quick_with_longer_trainings_and_three_seeds(tmp_path):
         assert study.synth.frames_of(name) == quick.synth.frames_of(name), name
     assert all(study.synth.frames_of(name) > quick.synth.frames_of(name) for name in spec.test)
     assert (study.flownet.steps, quick.flownet.steps) == (1200, 600)  # quick: the 20-minute budget
+    # mirroring per flow, chosen on validation 07: on for the FlowNet-flow networks only
+    assert study.train.mirror == quick.train.mirror == {"bf": False, "flownet": True, "dis": False, "farneback": False}
 
 
 @pytest.mark.parametrize("profile", ["quick", "study"])
@@ -110,7 +112,8 @@ def with_value(tmp_path: Path, dotted: str, value) -> Path:
 @pytest.mark.parametrize("dotted, value, message", [
     ("train.lsvo.beta", "abc", "train.lsvo.beta: expected a number, got 'abc'"),
     ("train.stvo.epochs", 2.5, "train.stvo.epochs: expected an integer, got 2.5"),
-    ("train.mirror", "yes", "train.mirror: expected true or false, got 'yes'"),
+    ("train.mirror.bf", "yes", "train.mirror.bf: expected true or false, got 'yes'"),
+    ("train.mirror.flownet", ..., "train.mirror: no entry for the trained flow 'flownet'"),
     ("train.lsvo.lr_schedule", "cosin", "train.lsvo.lr_schedule: expected one of constant, cosine, got 'cosin' (did you mean 'cosine'?)"),
     ("flow.bf.preset", "paper", "flow.bf.preset: expected one of pipeline, opencv, got 'paper'"),
     ("train.seeds", 0, "train.seeds: expected a list, got 0"),

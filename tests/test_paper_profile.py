@@ -38,7 +38,7 @@ def test_paper_settings(paper):
     assert bf.flow_scale == pytest.approx(1 / 255) and bf.network == "published" and bf.lr == 1e-3
     assert (bf.mirror, bf.buffer_chunks) == (False, None)  # no mirroring; one shuffle over the whole set
     stvo = train_config(paper, Run("flownet", "stvo", "d1d3", 0))
-    assert (stvo.beta, stvo.encoding, stvo.network, stvo.flow_loss) == (20.0, "raw", "published", None)
+    assert (stvo.beta, stvo.encoding, stvo.network, stvo.flow_loss, stvo.mirror) == (20.0, "raw", "published", None, False)
     assert paper.flow.settings["bf"].preset == "opencv" and paper.flownet.weights == "import"
     assert (paper.spec("kitti").width, paper.spec("kitti").height) == (300, 94)
     assert (paper.spec("malaga").width, paper.spec("malaga").height) == (224, 170)

@@ -113,7 +113,7 @@ def test_params_writes_every_setting_resolved(params):
     resolved = yaml.safe_load(Path("data/params.resolved.yaml").read_text())
     assert resolved["train"]["stvo"]["epochs"] == 1 and resolved["train"]["lsvo"]["epochs"] == 2  # {quick: 2, ...}: quick's
     assert resolved["flow"]["farneback"] == {} and resolved["flow"]["dis"] == {"preset": "medium"}
-    assert resolved["train"]["buffer_chunks"] is None and resolved["train"]["mirror"] is False
+    assert resolved["train"]["buffer_chunks"] is None and resolved["train"]["mirror"]["bf"] is False
 
 
 def test_raw_and_prepare_write_the_sequences_at_the_network_size(world):
