@@ -381,7 +381,7 @@ def make_flow(method: str, device, params: dict):
 
 def test_a_new_flow_method_is_its_module_and_one_record(project):
     """A flow method added as a maintainer would: its module, one `register` line in pipeline/flow/__init__.py,
-    and params.yaml choosing it (flow.methods, train.flows, its encoding); no other file is edited, dvc.yaml
+    and params.yaml choosing it (flow.methods, train.flows, its encoding and mirroring); no other file is edited, dvc.yaml
     included (`lsvo dvc-yaml` finds it exact: the flow stages' fingerprint picks up the module). `dvc repro` computes its stores, trains and predicts its runs and reports ST-VO (Throwaway)
     and LS-VO (Throwaway). The registry is read by every stage, so everything reruns: every output but
     FlowNet's (see the kill drill), the evaluations and the report comes back byte-identical."""
@@ -394,6 +394,7 @@ def test_a_new_flow_method_is_its_module_and_one_record(project):
     params["flow"]["methods"].append("throwaway")
     params["train"]["flows"].append("throwaway")
     params["train"]["encoding"]["throwaway"] = "raw"
+    params["train"]["mirror"]["throwaway"] = False
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     ran = set(repro(project))
     runs = {f"{stage}@throwaway-{arch}-0" for stage in ("train_d1", "train_d1d3", "predict_d1", "predict_d1d3")
