@@ -1,7 +1,8 @@
 """Re-check the default profile's choices on the validation sequence only (never 08-10).
 
-Each choice is one value of the default (quick) profile against its alternative (the paper's, where
-the paper fixes it). A training choice trains on the training sequences' flow (the pipeline's stores,
+Each choice is one value of the workspace's profile (params.yaml's: quick, or study after `make
+study`, whose epochs the trainings then take) against its alternatives (the paper's, where the paper
+fixes it). A training choice trains on the training sequences' flow (the pipeline's stores,
 `make run` first) with the seeds given, and is scored on the validation sequence: its KITTI t / r
 (d1, 100 m segments) and its last-epoch validation pose loss. A FlowNet recipe choice pretrains
 FlowNet on the training sequences (as the `flownet_pretrain` stage) and is scored by its end-point
@@ -45,7 +46,7 @@ RESULTS = ROOT / "benchmarks" / "results" / "validate_choices.json"
 # choice -> {label: TrainConfig overrides}; the first entry of each is the default profile's value (mirror:
 # on BF flow).
 CHOICES = {
-    "beta": {"1000 (ours)": {"beta": 1000.0}, "20 (paper)": {"beta": 20.0}},
+    "beta": {"1000 (ours)": {"beta": 1000.0}, "20 (paper)": {"beta": 20.0}, "3000": {"beta": 3000.0}},
     "lr schedule": {"cosine (ours)": {"lr_schedule": "cosine"}, "constant (paper)": {"lr_schedule": "constant"}},
     "flow scale": {"1/255 (ours, the paper's)": {"flow_scale": 1 / 255}, "0.1": {"flow_scale": 0.1}},
     # LS-VO only: the weight of the flow reconstruction term (total = pose + lambda * flow)
