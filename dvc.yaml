@@ -348,6 +348,7 @@ stages:
           - train.archs
           - train.seeds
           - train.encoding
+          - train.mirror
           - train.flow_scale
           - train.lsvo.epochs
           - train.lsvo.beta
